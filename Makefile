@@ -1,0 +1,41 @@
+# Every target sets itself up: a fresh clone needs nothing installed but Python 3.10+.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: venv test test-fast lint format compare sweep bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)  ## the whole suite, slow learning tests included
+	$(PY) -m pytest -q -n 2 --dist loadgroup
+
+test-fast: $(STAMP)  ## the default fast suite
+	$(PY) -m pytest -q -n 2 -m "not slow"
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+compare: $(STAMP)  ## the main job: the paper's comparison
+	$(PY) experiments/compare.py $(ARGS)
+
+sweep: $(STAMP)
+	$(PY) experiments/sweep.py $(ARGS)
+
+bench: $(STAMP)
+	$(PY) experiments/bench.py $(ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

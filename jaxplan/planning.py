@@ -1,0 +1,227 @@
+"""Exact planning oracles on a map: BFS shortest paths, value iteration, greedy rollouts.
+
+All functions are pure and jittable, take the map through ``EnvParams`` and share the env's
+one-step rule (``jaxplan.env.dynamics``), so their semantics match the env exactly (without
+the time limit).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from jaxplan.env import constants as C
+from jaxplan.env import dynamics
+from jaxplan.env.types import EnvParams
+
+UNREACHABLE = -1  # distance of cells with no path to the goal (walls and hazards included)
+
+
+def _shift(x: chex.Array, d_row: int, d_col: int, fill) -> chex.Array:
+    """``out[r, c] = x[r + d_row, c + d_col]``, ``fill`` where that is off the grid."""
+    h, w = x.shape
+    padded = jnp.pad(x, 1, constant_values=fill)
+    return padded[1 + d_row : 1 + d_row + h, 1 + d_col : 1 + d_col + w]
+
+
+def bfs_distances(params: EnvParams) -> chex.Array:
+    """Shortest number of moves from every cell to the goal: (H, W) int32.
+
+    Walls and hazards are impassable; ``UNREACHABLE`` (-1) marks cells with no path and
+    the walls and hazards themselves. The goal has distance 0.
+    """
+    cells = params.cells
+    h, w = cells.shape
+    inf = jnp.int32(h * w + 1)
+    passable = (cells == C.EMPTY) | (cells == C.GOAL)
+    rr, cc = jnp.meshgrid(jnp.arange(h), jnp.arange(w), indexing="ij")
+    is_goal = (rr == params.goal[0]) & (cc == params.goal[1])
+    dist0 = jnp.where(is_goal, 0, inf).astype(jnp.int32)
+
+    def relax(carry):
+        dist, _ = carry
+        nearest = dist
+        for d_row, d_col in C.MOVES:
+            nearest = jnp.minimum(nearest, _shift(dist, int(d_row), int(d_col), inf) + 1)
+        new = jnp.where(passable & ~is_goal, jnp.minimum(nearest, inf), dist)
+        return new, jnp.any(new != dist)
+
+    dist, _ = jax.lax.while_loop(lambda c: c[1], relax, (dist0, jnp.array(True)))
+    return jnp.where(dist >= inf, UNREACHABLE, dist)
+
+
+class Path(NamedTuple):
+    """A path on the grid, padded to a fixed length."""
+
+    positions: chex.Array  # (max_len + 1, 2) int32; entries past ``length`` repeat the last cell
+    length: chex.Array  # () int32, number of moves, or UNREACHABLE if there is no path
+
+
+def shortest_path(params: EnvParams, start: chex.Array | None = None) -> Path:
+    """A BFS-shortest path from ``start`` (default ``params.start``) to the goal.
+
+    Ties are broken by the action order up, down, left, right. ``positions`` has
+    H*W + 1 rows.
+    """
+    dist = bfs_distances(params)
+    h, w = params.cells.shape
+    start = params.start if start is None else jnp.asarray(start, jnp.int32)
+    moves = jnp.asarray(C.MOVES)
+
+    def step(pos, _):
+        here = dist[pos[0], pos[1]]
+        targets = pos + moves  # (4, 2)
+        inside = jnp.all((targets >= 0) & (targets < jnp.array([h, w])), axis=1)
+        safe = jnp.clip(targets, 0, jnp.array([h - 1, w - 1]))
+        down_hill = inside & (dist[safe[:, 0], safe[:, 1]] == here - 1) & (here > 0)
+        nxt = jnp.where(jnp.any(down_hill), safe[jnp.argmax(down_hill)], pos)
+        return nxt, nxt
+
+    _, rest = jax.lax.scan(step, start, None, length=h * w)
+    return Path(positions=jnp.concatenate([start[None], rest]), length=dist[start[0], start[1]])
+
+
+def transition_table(params: EnvParams) -> dynamics.Outcome:
+    """The one-step rule for every cell and action: each field has leading shape (H, W, 4)."""
+    h, w = params.cells.shape
+    rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
+    pos = jnp.stack([rr, cc], axis=-1)  # (H, W, 2)
+    actions = jnp.arange(C.NUM_ACTIONS, dtype=jnp.int32)
+    per_action = jax.vmap(lambda p, a: dynamics.outcome(params, p, a), in_axes=(None, 0))
+    return jax.vmap(jax.vmap(per_action, in_axes=(0, None)), in_axes=(0, None))(pos, actions)
+
+
+def nonterminal_mask(params: EnvParams) -> chex.Array:
+    """(H, W) bool: cells where the agent can stand and act (empty cells)."""
+    return params.cells == C.EMPTY
+
+
+class ValueIteration(NamedTuple):
+    """Optimal values of a map."""
+
+    q: chex.Array  # (H, W, 4) float32, Q*[row, col, action]; 0 on walls, goal and hazards
+    v: chex.Array  # (H, W) float32, V* = max_a Q*; 0 on walls, goal and hazards
+    iterations: chex.Array  # () int32, sweeps until the largest change fell below ``tol``
+
+
+def value_iteration(
+    params: EnvParams, discount: float | chex.Array, tol: float = 1e-7, max_iters: int = 10_000
+) -> ValueIteration:
+    """Q* and V* by value iteration, with the env's transitions and no time limit.
+
+    ``Q*(s, a) = r(s, a) + discount * (1 - terminated(s, a)) * V*(s')``.
+    """
+    table = transition_table(params)
+    free = nonterminal_mask(params)
+    discount = jnp.asarray(discount, jnp.float32)
+    cont = discount * (1.0 - table.terminated.astype(jnp.float32))  # (H, W, 4)
+
+    def backup(v):
+        q = table.reward + cont * v[table.pos[..., 0], table.pos[..., 1]]
+        return jnp.where(free[..., None], q, 0.0)
+
+    def sweep(carry):
+        v, _, i = carry
+        new_v = backup(v).max(axis=-1)
+        return new_v, jnp.max(jnp.abs(new_v - v)), i + 1
+
+    h, w = params.cells.shape
+    init = (jnp.zeros((h, w), jnp.float32), jnp.array(jnp.inf, jnp.float32), jnp.array(0, jnp.int32))
+    v, _, iters = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < max_iters), sweep, init)
+    q = backup(v)
+    return ValueIteration(q=q, v=q.max(axis=-1) * free, iterations=iters)
+
+
+class Rollout(NamedTuple):
+    """A greedy walk from one start cell."""
+
+    reached_goal: chex.Array  # () bool
+    hit_hazard: chex.Array  # () bool
+    length: chex.Array  # () int32, moves until termination (``max_steps`` if none)
+    path: chex.Array  # (max_steps + 1, 2) int32; positions after termination repeat the last
+    ret: chex.Array  # () float32, undiscounted return
+
+
+def greedy_rollout(
+    policy: chex.Array | Callable[[chex.Array], chex.Array],
+    params: EnvParams,
+    start: chex.Array | None = None,
+    max_steps: int | None = None,
+) -> Rollout:
+    """Walk greedily from ``start`` (default ``params.start``) until termination or ``max_steps``.
+
+    ``policy`` is a Q table (H, W, 4) (ties go to the lowest action), an action table (H, W)
+    int, or a function ``pos (2,) -> action ()``. A deterministic policy that has not
+    terminated after H*W moves never will, so ``max_steps`` defaults to H*W.
+    """
+    h, w = params.cells.shape
+    max_steps = h * w if max_steps is None else int(max_steps)
+    if callable(policy):
+        act = policy
+    else:
+        table = jnp.argmax(policy, axis=-1) if policy.ndim == 3 else policy
+
+        def act(pos):
+            return table[pos[0], pos[1]]
+
+    start = params.start if start is None else jnp.asarray(start, jnp.int32)
+
+    def step(carry, _):
+        pos, done, goal, hazard, length, ret = carry
+        out = dynamics.outcome(params, pos, act(pos))
+        live = ~done
+        pos = jnp.where(live, out.pos, pos)
+        carry = (
+            pos,
+            done | out.terminated,
+            goal | (live & out.reached_goal),
+            hazard | (live & out.hit_hazard),
+            length + live.astype(jnp.int32),
+            ret + jnp.where(live, out.reward, 0.0),
+        )
+        return carry, pos
+
+    init = (start, jnp.array(False), jnp.array(False), jnp.array(False), jnp.array(0, jnp.int32), jnp.float32(0))
+    (_, _, goal, hazard, length, ret), rest = jax.lax.scan(step, init, None, length=max_steps)
+    return Rollout(goal, hazard, length, jnp.concatenate([start[None], rest]), ret)
+
+
+class Evaluation(NamedTuple):
+    """Greedy-policy quality on one map, from the start and from every free cell."""
+
+    success: chex.Array  # () bool, the walk from the start reaches the goal
+    hit_hazard: chex.Array  # () bool
+    length: chex.Array  # () int32, moves from the start
+    optimal: chex.Array  # () bool, reached the goal in the BFS-shortest number of moves
+    length_ratio: chex.Array  # () float32, length / BFS length (inf when the goal is not reached)
+    success_all: chex.Array  # () float32, fraction of reachable free cells whose walk succeeds
+    optimal_all: chex.Array  # () float32, fraction of reachable free cells walked optimally
+    hazard_all: chex.Array  # () float32, fraction of reachable free cells whose walk hits a hazard
+
+
+def evaluate_policy(policy, params: EnvParams) -> Evaluation:
+    """Greedy rollouts of ``policy`` (as in ``greedy_rollout``) from the start and all free cells."""
+    h, w = params.cells.shape
+    dist = bfs_distances(params)
+    start_walk = greedy_rollout(policy, params)
+    bfs_len = dist[params.start[0], params.start[1]]
+    rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
+    starts = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
+    walks = jax.vmap(lambda s: greedy_rollout(policy, params, s))(starts)
+    eligible = (nonterminal_mask(params) & (dist > 0)).ravel()
+    n = jnp.maximum(eligible.sum(), 1)
+    optimal_each = walks.reached_goal & (walks.length == dist.ravel())
+    return Evaluation(
+        success=start_walk.reached_goal,
+        hit_hazard=start_walk.hit_hazard,
+        length=start_walk.length,
+        optimal=start_walk.reached_goal & (start_walk.length == bfs_len),
+        length_ratio=jnp.where(start_walk.reached_goal, start_walk.length / jnp.maximum(bfs_len, 1), jnp.inf),
+        success_all=(walks.reached_goal & eligible).sum() / n,
+        optimal_all=(optimal_each & eligible).sum() / n,
+        hazard_all=(walks.hit_hazard & eligible).sum() / n,
+    )
