@@ -9,10 +9,10 @@ __version__ = "0.1.0"
 _LAZY = {
     "Config": "jaxplan.agents.config",
     "preset": "jaxplan.agents.config",
-    "make_train": "jaxplan.train",
-    "train": "jaxplan.train",
-    "TrainResult": "jaxplan.train",
-    "evaluate": "jaxplan.train",
+    "make_train": "jaxplan.trainer",
+    "train": "jaxplan.trainer",
+    "TrainResult": "jaxplan.trainer",
+    "evaluate": "jaxplan.trainer",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import chex
@@ -66,6 +67,7 @@ class GridWorld:
             raise ValueError(f"obs_mode: {obs_mode!r} is unknown; rule: one of {C.OBS_MODES}")
         self.obs_mode = obs_mode
         self._default_map = default_map
+        self._default_settings: dict[str, Any] = {}  # max_steps and rewards given to ``make``
 
     @property
     def name(self) -> str:
@@ -79,8 +81,9 @@ class GridWorld:
 
     @property
     def default_params(self) -> EnvParams:
-        """Parameters of the default map with the paper's rewards and a 100-step limit."""
-        return make_params(self._default_map)
+        """Parameters of the default map: the settings given to ``make``, else the paper's rewards
+        and a 100-step limit."""
+        return make_params(self._default_map, **self._default_settings)
 
     def action_space(self, params: EnvParams | None = None) -> Discrete:
         """The four actions."""
@@ -140,7 +143,7 @@ _REWARD_FIELDS = ("reward_goal", "reward_hazard", "reward_step", "reward_bump")
 def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> list[str]:
     """Problems of the non-map settings: time limit, observation mode, rewards."""
     problems = []
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps <= 0:
         problems.append(
             f"max_steps: {max_steps!r} is not a positive integer; rule: the time limit is >= 1 step;"
             " fix: e.g. max_steps=100"
@@ -150,7 +153,7 @@ def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> 
     for field, value in rewards.items():
         if field not in _REWARD_FIELDS:
             problems.append(f"{field}: unknown setting; rule: one of {', '.join(_REWARD_FIELDS)}")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        elif isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
             problems.append(f"{field}: {value!r} is not a finite number; rule: rewards are finite floats")
     return problems
 
@@ -182,4 +185,6 @@ def make(
     _, problems = check_settings(map, max_steps, obs_mode, **rewards)
     if problems:
         raise ValueError(format_problems(problems))
-    return GridWorld(obs_mode=obs_mode, default_map=map), make_params(map, max_steps, **rewards)
+    env = GridWorld(obs_mode=obs_mode, default_map=map)
+    env._default_settings = {"max_steps": max_steps, **rewards}
+    return env, make_params(map, max_steps, **rewards)

@@ -242,14 +242,15 @@ def map_problems(text: str) -> list[str]:
     if not isinstance(text, str):
         return [f"map: {text!r} is a {type(text).__name__}; rule: an ASCII string or a preset name"]
     rows, problems = _ascii_problems(text)
+    if rows:  # the size is checked alongside the character-level problems, so all are reported
+        h, w = len(rows), max(len(r) for r in rows)
+        if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE):
+            problems.append(
+                f"map: size {h}x{w} is out of range; rule: {C.MIN_SIZE} <= height, width <= {C.MAX_SIZE};"
+                " fix: resize the map"
+            )
     if problems:
         return problems
-    h, w = len(rows), len(rows[0])
-    if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE):
-        return [
-            f"map: size {h}x{w} is out of range; rule: {C.MIN_SIZE} <= height, width <= {C.MAX_SIZE};"
-            " fix: resize the map"
-        ]
     cells = np.array([[C.CHAR_TO_CELL[ch] for ch in r] for r in rows], dtype=np.int8)
     start = next((i, r.index(C.CHAR_START)) for i, r in enumerate(rows) if C.CHAR_START in r)
     goal = next((i, r.index(C.CHAR_GOAL)) for i, r in enumerate(rows) if C.CHAR_GOAL in r)
@@ -275,7 +276,12 @@ def check_map(map_or_name: str | GridMap) -> tuple[GridMap | None, list[str]]:
         return (None if problems else map_or_name), problems
     if is_preset(map_or_name):
         return parse(PRESETS[map_or_name], name=map_or_name), []
-    if isinstance(map_or_name, str) and "\n" not in map_or_name.strip() and not set(map_or_name) & set("SG"):
+    if (
+        isinstance(map_or_name, str)
+        and map_or_name.strip()  # a blank string is an empty map, reported as such below
+        and "\n" not in map_or_name.strip()
+        and not set(map_or_name) & set("SG")
+    ):
         return None, [
             f"map: {map_or_name!r} is not a preset; rule: one of {', '.join(PRESETS)} or an ASCII map"
             " with 'S' and 'G'; fix: pick a preset or pass the ASCII text"

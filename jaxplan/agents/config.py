@@ -1,0 +1,353 @@
+"""The training configuration: one frozen, hashable, self-validating dataclass, and presets.
+
+Fields fall in two groups:
+
+- static (fix shapes or the program): ``algorithm``'s dueling part, ``network``, ``hidden``,
+  ``init``, ``loss``, ``optimizer``, ``obs_mode``, the map's shape, ``buffer_size``,
+  ``batch_size``, ``learning_starts``, ``train_freq``, ``total_steps``, ``log_every``,
+  ``max_grad_norm``;
+- traced (``HyperParams``, may vary across a vmap with one compile): ``lr``, ``discount``,
+  ``eps_start``, ``eps_end``, ``eps_decay_steps``, ``tau``, ``target_period`` and the
+  double-target flag (so ``dqn``/``double`` share one compile, ``dueling``/``double_dueling``
+  another).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import chex
+import jax.numpy as jnp
+from flax import struct
+
+from jaxplan.env import check_settings
+from jaxplan.env.maps import format_problems
+
+ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
+ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}
+NETWORKS = ("mlp", "cnn", "table")
+LOSSES = ("mse", "huber")
+OPTIMIZERS = ("adam", "rmsprop", "sgd")
+INITS = ("default", "tutorial")
+
+
+@struct.dataclass
+class HyperParams:
+    """Traced hyperparameters (each a scalar array; batch them to vmap over settings)."""
+
+    lr: chex.Array  # () float32, learning rate
+    discount: chex.Array  # () float32, gamma in [0, 1]
+    eps_start: chex.Array  # () float32, epsilon at env step 0
+    eps_end: chex.Array  # () float32, epsilon after ``eps_decay_steps`` env steps
+    eps_decay_steps: chex.Array  # () float32, env steps of the linear decay
+    tau: chex.Array  # () float32, target update fraction (1 = hard copy)
+    target_period: chex.Array  # () int32, learn steps between target updates
+    double: chex.Array  # () bool, Double DQN target
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything that defines a training run. Validated on construction (one ``ValueError``)."""
+
+    algorithm: str = "double_dueling"  # dqn | double | dueling | double_dueling (improved) | tabular
+    map: str = "paper-5x5"  # preset name or ASCII map
+    obs_mode: str = "offset"  # offset | onehot | grid
+    max_steps: int = 100  # env time limit (steps); truncates, never terminates
+    network: str = "mlp"  # mlp | cnn | table
+    hidden: tuple[int, ...] = (64, 64)  # hidden widths of the MLP (after the CNN torso for cnn)
+    init: str = "default"  # default (lecun) | tutorial (N(0, 0.3) weights, 0.1 biases)
+    loss: str = "huber"  # mse | huber
+    optimizer: str = "adam"  # adam | rmsprop | sgd
+    lr: float = 1e-3
+    discount: float = 0.9
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay_steps: int = 10_000  # env steps
+    buffer_size: int = 10_000  # transitions
+    batch_size: int = 64
+    learning_starts: int = 1_000  # env steps before the first update (prefill)
+    train_freq: int = 4  # env steps per gradient update
+    target_period: int = 100  # learn steps between target updates
+    tau: float = 1.0  # 1 = hard copy every target_period learn steps; < 1 = soft (Polyak)
+    max_grad_norm: float = 10.0  # global-norm clip; 0 disables
+    total_steps: int = 25_000  # env steps in all, prefill included
+    log_every: int = 1_000  # env steps per metrics row
+
+    def __post_init__(self):
+        object.__setattr__(self, "algorithm", ALIASES.get(self.algorithm, self.algorithm))
+        object.__setattr__(
+            self, "hidden", tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else self.hidden
+        )
+        problems = self.problems()
+        if problems:
+            raise ValueError(format_problems(problems))
+
+    # ----------------------------------------------------------------- validation
+
+    def problems(self) -> list[str]:
+        """Every rule this config breaks, as 'field: value; rule; fix' messages."""
+        p: list[str] = []
+
+        def choice(field, options):
+            value = getattr(self, field)
+            if value not in options:
+                p.append(f"{field}: {value!r} is unknown; rule: one of {', '.join(options)}")
+
+        choice("algorithm", ALGORITHMS + tuple(ALIASES))
+        choice("network", NETWORKS)
+        choice("loss", LOSSES)
+        choice("optimizer", OPTIMIZERS)
+        choice("init", INITS)
+
+        def positive_int(field):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                p.append(f"{field}: {value!r}; rule: a positive integer")
+                return False
+            return True
+
+        ints_ok = all(
+            [
+                positive_int(f)
+                for f in (
+                    "buffer_size",
+                    "batch_size",
+                    "learning_starts",
+                    "train_freq",
+                    "target_period",
+                    "total_steps",
+                    "log_every",
+                    "eps_decay_steps",
+                )
+            ]
+        )
+
+        def real(field):
+            value = getattr(self, field)
+            return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+
+        if not real("lr") or self.lr <= 0:
+            p.append(f"lr: {self.lr!r}; rule: a finite learning rate > 0; fix: e.g. lr=1e-3")
+        if not real("discount") or not 0.0 <= self.discount <= 1.0:
+            p.append(f"discount: {self.discount!r}; rule: 0 <= discount <= 1")
+        for field in ("eps_start", "eps_end"):
+            if not real(field) or not 0.0 <= getattr(self, field) <= 1.0:
+                p.append(f"{field}: {getattr(self, field)!r}; rule: an epsilon in [0, 1]")
+        if real("eps_start") and real("eps_end") and self.eps_end > self.eps_start:
+            p.append(
+                f"eps_end: {self.eps_end!r} > eps_start {self.eps_start!r}; rule: the epsilon schedule"
+                " must not rise; fix: set eps_end <= eps_start"
+            )
+        if not real("tau") or not 0.0 < self.tau <= 1.0:
+            p.append(f"tau: {self.tau!r}; rule: 0 < tau <= 1 (1 is a hard copy)")
+        if not real("max_grad_norm") or self.max_grad_norm < 0:
+            p.append(f"max_grad_norm: {self.max_grad_norm!r}; rule: >= 0 (0 disables clipping)")
+        if not isinstance(self.hidden, tuple) or not all(
+            isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in self.hidden
+        ):
+            p.append(f"hidden: {self.hidden!r}; rule: a tuple of positive integer widths, e.g. (64, 64)")
+        if ints_ok:
+            if self.batch_size > self.buffer_size:
+                p.append(
+                    f"batch_size: {self.batch_size} > buffer_size {self.buffer_size}; rule: a batch fits in"
+                    " the buffer; fix: raise buffer_size or lower batch_size"
+                )
+            if self.learning_starts < self.batch_size:
+                p.append(
+                    f"learning_starts: {self.learning_starts} < batch_size {self.batch_size}; rule: the buffer"
+                    " holds a batch before the first update; fix: learning_starts >= batch_size"
+                )
+            if self.log_every % self.train_freq:
+                p.append(
+                    f"log_every: {self.log_every} is not a multiple of train_freq {self.train_freq};"
+                    " rule: a metrics row covers whole update cycles"
+                )
+            learn = self.total_steps - self.learning_starts
+            if learn < self.log_every or learn % self.log_every:
+                p.append(
+                    f"total_steps: {self.total_steps} - learning_starts {self.learning_starts} = {learn};"
+                    f" rule: a positive multiple of log_every ({self.log_every});"
+                    f" fix: total_steps={self.learning_starts + max(1, round(learn / self.log_every)) * self.log_every}"
+                )
+        if self.algorithm == "tabular" and (self.network != "table" or self.obs_mode != "onehot"):
+            p.append(
+                f"network: tabular Q-learning needs network='table' and obs_mode='onehot' (got {self.network!r},"
+                f" {self.obs_mode!r}); fix: use preset('tabular')"
+            )
+        if self.network == "table" and self.algorithm != "tabular":
+            p.append(f"network: 'table' is only for algorithm='tabular' (got {self.algorithm!r})")
+        if self.network == "cnn" and self.obs_mode != "grid":
+            p.append(f"network: 'cnn' needs obs_mode='grid' (got {self.obs_mode!r})")
+        _, env_problems = check_settings(self.map, self.max_steps, self.obs_mode)
+        p.extend(env_problems)
+        return p
+
+    # ----------------------------------------------------------------- derived
+
+    @property
+    def double(self) -> bool:
+        """Whether the Double DQN target is used."""
+        return self.algorithm in ("double", "double_dueling")
+
+    @property
+    def dueling(self) -> bool:
+        """Whether the network has a dueling head."""
+        return self.algorithm in ("dueling", "double_dueling")
+
+    @property
+    def num_rows(self) -> int:
+        """Metrics rows of a full run."""
+        return (self.total_steps - self.learning_starts) // self.log_every
+
+    @property
+    def updates_per_row(self) -> int:
+        """Gradient updates per metrics row."""
+        return self.log_every // self.train_freq
+
+    def hyperparams(self) -> HyperParams:
+        """The traced hyperparameters of this config."""
+        f32 = jnp.float32
+        return HyperParams(
+            lr=jnp.asarray(self.lr, f32),
+            discount=jnp.asarray(self.discount, f32),
+            eps_start=jnp.asarray(self.eps_start, f32),
+            eps_end=jnp.asarray(self.eps_end, f32),
+            eps_decay_steps=jnp.asarray(self.eps_decay_steps, f32),
+            tau=jnp.asarray(self.tau, f32),
+            target_period=jnp.asarray(self.target_period, jnp.int32),
+            double=jnp.asarray(self.double),
+        )
+
+    TRACED = ("lr", "discount", "eps_start", "eps_end", "eps_decay_steps", "tau", "target_period")
+
+    def static_key(self, map_shape: tuple[int, int]) -> tuple:
+        """What fixes the compiled program: configs with equal keys share one compile."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for name in (*self.TRACED, "map", "max_steps"):
+            fields.pop(name)
+        fields["algorithm"] = "dueling" if self.dueling else ("tabular" if self.algorithm == "tabular" else "plain")
+        return (tuple(sorted(fields.items())), tuple(map_shape))
+
+    def replace(self, **changes: Any) -> Config:
+        """A copy with some fields changed (validated again)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python fields (JSON-friendly)."""
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+def field_names() -> tuple[str, ...]:
+    """Names of the config's fields."""
+    return tuple(f.name for f in dataclasses.fields(Config))
+
+
+# --------------------------------------------------------------------------- presets
+
+# Table I of the paper with the tutorial's run loop (see REFERENCE.md): gamma 0.9, greedy
+# probability 0.9 (epsilon 0.1, fixed), memory 500, hard target copy every 200 learn steps,
+# batch 32, learn after 200 env steps then every 5, RMSProp lr 0.001, one 10-unit hidden
+# layer with the tutorial's N(0, 0.3) init, mean squared TD error, the 2 offset features.
+_PAPER = dict(
+    obs_mode="offset",
+    network="mlp",
+    hidden=(10,),
+    init="tutorial",
+    loss="mse",
+    optimizer="rmsprop",
+    lr=1e-3,
+    discount=0.9,
+    eps_start=0.1,
+    eps_end=0.1,
+    eps_decay_steps=1,
+    buffer_size=500,
+    batch_size=32,
+    learning_starts=200,
+    train_freq=5,
+    target_period=200,
+    tau=1.0,
+    max_grad_norm=0.0,
+    total_steps=20_200,
+    log_every=200,
+)
+
+# What learns reliably here (measured, see the issue note): Adam, Huber, 64x64, epsilon
+# annealed from 1.0, the same offset features and discount as the paper.
+_DEFAULT = dict(
+    obs_mode="offset",
+    network="mlp",
+    hidden=(64, 64),
+    init="default",
+    loss="huber",
+    optimizer="adam",
+    lr=1e-3,
+    discount=0.9,
+    eps_start=1.0,
+    eps_end=0.05,
+    eps_decay_steps=10_000,
+    buffer_size=10_000,
+    batch_size=64,
+    learning_starts=1_000,
+    train_freq=4,
+    target_period=100,
+    tau=1.0,
+    max_grad_norm=10.0,
+    total_steps=25_000,
+    log_every=1_000,
+)
+
+# Classic tabular Q-learning on one-hot cells, in the same loop: a one-slot buffer holding the
+# latest transition, one update per env step, SGD on 0.5 * td**2 (Q[s, a] += lr * td), target
+# refreshed every update. The tutorial's Q table: lr 0.01, gamma 0.9, greedy 0.9.
+_TABULAR = dict(
+    obs_mode="onehot",
+    network="table",
+    hidden=(),
+    loss="huber",
+    optimizer="sgd",
+    lr=0.1,
+    discount=0.9,
+    eps_start=1.0,
+    eps_end=0.05,
+    eps_decay_steps=10_000,
+    buffer_size=1,
+    batch_size=1,
+    learning_starts=1,
+    train_freq=1,
+    target_period=1,
+    tau=1.0,
+    max_grad_norm=0.0,
+    total_steps=25_001,
+    log_every=1_000,
+)
+
+PRESETS = {"paper": _PAPER, "default": _DEFAULT}
+
+
+def preset(algorithm: str = "double_dueling", name: str = "default", **overrides: Any) -> Config:
+    """The ``name`` preset (``"paper"`` or ``"default"``) for ``algorithm``, with overrides.
+
+    ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
+    ``"paper"`` it uses the paper's discount and epsilon).
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset: {name!r} is unknown; rule: one of {', '.join(PRESETS)}")
+    algorithm = ALIASES.get(algorithm, algorithm)
+    if algorithm == "tabular":
+        base = dict(_TABULAR)
+        if name == "paper":
+            base.update(eps_start=0.1, eps_end=0.1, eps_decay_steps=1, total_steps=20_001, log_every=200)
+    else:
+        base = dict(PRESETS[name])
+    unknown = sorted(set(overrides) - set(field_names()))
+    if unknown:
+        raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
+    base.update(overrides)
+    return Config(algorithm=algorithm, **base)

@@ -1,0 +1,51 @@
+"""Per-example TD errors (the caller vmaps them and picks L2 or Huber).
+
+Names carry time as in rlax: ``q_tm1`` are Q(s_{t-1}, .), ``a_tm1`` the action taken,
+``r_t`` the reward, ``discount_t`` = gamma * (1 - terminated_t), ``q_t`` are Q(s_t, .).
+"""
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+
+
+def q_learning_td(q_tm1: chex.Array, a_tm1: chex.Array, r_t: chex.Array, discount_t: chex.Array, q_t: chex.Array):
+    """DQN TD error ``r + discount * max_a q_t[a] - q_tm1[a_tm1]`` (Mnih et al., 2015)."""
+    chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [1, 0, 0, 0, 1])
+    target = r_t + discount_t * jnp.max(q_t)
+    return jax.lax.stop_gradient(target) - q_tm1[a_tm1]
+
+
+def double_q_learning_td(
+    q_tm1: chex.Array,
+    a_tm1: chex.Array,
+    r_t: chex.Array,
+    discount_t: chex.Array,
+    q_t_value: chex.Array,
+    q_t_selector: chex.Array,
+):
+    """Double DQN TD error: the selector (online) picks argmax, the value (target) net scores it.
+
+    van Hasselt et al., 2016, "Deep Reinforcement Learning with Double Q-learning".
+    """
+    chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t_value, q_t_selector], [1, 0, 0, 0, 1, 1])
+    target = r_t + discount_t * q_t_value[jnp.argmax(q_t_selector)]
+    return jax.lax.stop_gradient(target) - q_tm1[a_tm1]
+
+
+def td_error(q_tm1, a_tm1, r_t, discount_t, q_t_target, q_t_online, double: chex.Array):
+    """The DQN error, or the Double DQN error where ``double`` is true (a traced flag)."""
+    plain = q_learning_td(q_tm1, a_tm1, r_t, discount_t, q_t_target)
+    dbl = double_q_learning_td(q_tm1, a_tm1, r_t, discount_t, q_t_target, q_t_online)
+    return jnp.where(double, dbl, plain)
+
+
+def td_loss(td: chex.Array, kind: str) -> chex.Array:
+    """Mean loss over a batch of TD errors: ``"mse"`` is mean(td**2) (the tutorial's),
+    ``"huber"`` is optax's Huber with delta 1 (0.5 td**2 near zero)."""
+    if kind == "mse":
+        return jnp.mean(jnp.square(td))
+    if kind == "huber":
+        return jnp.mean(optax.huber_loss(td, delta=1.0))
+    raise ValueError(f"loss: {kind!r} is unknown; rule: 'mse' or 'huber'")
