@@ -143,10 +143,10 @@ _REWARD_FIELDS = ("reward_goal", "reward_hazard", "reward_step", "reward_bump")
 def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> list[str]:
     """Problems of the non-map settings: time limit, observation mode, rewards."""
     problems = []
-    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps <= 0:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or not 0 < max_steps < 2**31:
         problems.append(
-            f"max_steps: {max_steps!r} is not a positive integer; rule: the time limit is >= 1 step;"
-            " fix: e.g. max_steps=100"
+            f"max_steps: {max_steps!r} is not a positive integer; rule: the time limit is >= 1 step"
+            " (and fits in int32); fix: e.g. max_steps=100"
         )
     if obs_mode is not None and obs_mode not in C.OBS_MODES:
         problems.append(f"obs_mode: {obs_mode!r} is unknown; rule: one of {', '.join(C.OBS_MODES)}")
