@@ -31,8 +31,11 @@ from jaxplan.agents.losses import td_error, td_loss
 from jaxplan.agents.networks import make_network
 from jaxplan.agents.policy import epsilon_greedy, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_init, replay_sample
-from jaxplan.env import GridWorld, get_map, make_params, observation_shape, observe
+from jaxplan.env import GridWorld, make_params, observation_shape, observe
+from jaxplan.env.random_maps import MapDistribution, RandomMapGridWorld, make_distribution
 from jaxplan.env.types import EnvParams, EnvState
+
+EVAL_MAPS_SEED = 20_240_601  # validation maps of random-map runs: the same for every seed
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
 
@@ -45,7 +48,7 @@ class TrainState:
     target_params: Any  # target network parameters
     opt_state: Any  # optimizer state (learning rate applied outside, see ``_learn``)
     buffer: Replay
-    env_state: EnvState
+    env_state: EnvState  # (a RandomMapState on random maps)
     obs: chex.Array  # (*obs_shape,) current observation
     key: chex.PRNGKey  # typed key
     env_steps: chex.Array  # () int32, env steps taken (prefill included)
@@ -55,8 +58,9 @@ class TrainState:
     q_running: chex.Array  # () float32, running average of max_a Q(s_t, a)
     v_running: chex.Array  # () float32, the same running average of V*(s_t)
     hparams: HyperParams
-    env_params: EnvParams
-    v_star: chex.Array  # (H, W) float32, exact optimal values (value iteration)
+    env_params: EnvParams  # (a MapDistribution on random maps)
+    v_star: chex.Array  # (H, W) float32, exact optimal values; (M, H, W) on random maps' eval maps
+    eval_maps: Any = None  # random maps only: (M, ...) EnvParams of the validation maps
 
 
 class StepInfo(NamedTuple):
@@ -89,9 +93,12 @@ class Metrics(NamedTuple):
     episode_length: chex.Array  # mean length of those episodes (nan if none)
     success_rate: chex.Array  # fraction of those episodes reaching the goal (nan if none)
     hazard_rate: chex.Array  # fraction hitting a hazard (nan if none)
-    greedy_success: chex.Array  # bool, the greedy walk from the start reaches the goal
-    greedy_optimal: chex.Array  # bool, ... in the BFS-shortest number of moves
-    greedy_length: chex.Array  # int32, moves of the greedy walk (H*W if it never ends)
+    greedy_success: chex.Array  # the greedy walk from the start reaches the goal (bool; on random maps
+    #                             the fraction of validation maps, float32)
+    greedy_optimal: chex.Array  # ... in the BFS-shortest number of moves (same types)
+    greedy_length: chex.Array  # moves of the greedy walk (int32, H*W if it never ends; on random
+    #                            maps the mean over validation maps, float32)
+    fresh_maps: chex.Array  # random maps: fraction of the row's episodes that got an unused map (nan on fixed maps)
 
 
 class TrainResult(NamedTuple):
@@ -124,17 +131,34 @@ class Trainer:
 
     def __init__(self, config: Config):
         self.config = config
-        self.env = GridWorld(obs_mode=config.obs_mode)
-        self.map_shape = get_map(config.map).shape
+        self.random = config.random_maps
+        self.map_shape = config.map_shape
+        if self.random:
+            # A pool of maps drawn together once per metrics row: an episode lasts at least one
+            # step, so log_every // 4 maps cover every row whose episodes average >= 4 steps
+            # (``Metrics.fresh_maps`` reports the rate actually reached).
+            self.pool_size = max(1, config.log_every // 4)
+            self.env = RandomMapGridWorld(self.map_shape, config.obs_mode, split="train", pool_size=self.pool_size)
+        else:
+            self.env = GridWorld(obs_mode=config.obs_mode)
         self.obs_shape = observation_shape(config.obs_mode, self.map_shape)
         self.network = make_network(config.network, config.hidden, config.dueling, config.init, len(self.obs_shape))
         self.tx = _optimizer(config)
 
     # ------------------------------------------------------------------ defaults
 
-    def default_env_params(self) -> EnvParams:
-        """The config's map with its time limit and the paper's rewards."""
-        return make_params(self.config.map, self.config.max_steps)
+    def default_env_params(self) -> EnvParams | MapDistribution:
+        """The config's map (or map distribution) with its time limit and the paper's rewards."""
+        c = self.config
+        if self.random:
+            return make_distribution(c.wall_density, c.hazard_density, c.max_steps)
+        return make_params(c.map, c.max_steps)
+
+    def eval_maps(self, env_params: MapDistribution) -> EnvParams:
+        """Random maps only: the validation maps scored every row, (M, ...) from the test split."""
+        env = RandomMapGridWorld(self.map_shape, self.config.obs_mode, split="test")
+        keys = jax.random.split(jax.random.key(EVAL_MAPS_SEED), self.config.num_eval_maps)
+        return jax.vmap(lambda k: env.sample_layout(k, env_params))(keys)
 
     def default_hparams(self) -> HyperParams:
         """The config's traced hyperparameters."""
@@ -150,22 +174,22 @@ class Trainer:
         obs = jax.vmap(lambda p: observe(self.config.obs_mode, p, env_params))(pos)
         return self.network.apply(params, obs).reshape(h, w, -1)
 
-    def _act(self, state: TrainState, _=None) -> tuple[TrainState, StepInfo]:
-        """One epsilon-greedy env step, stored in the buffer."""
+    def _act(self, state: TrainState, key: chex.PRNGKey) -> tuple[TrainState, StepInfo]:
+        """One epsilon-greedy env step with its own ``key``, stored in the buffer."""
         hp, env_params = state.hparams, state.env_params
-        key, key_act, key_env = jax.random.split(state.key, 3)
         eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
         q = self.network.apply(state.params, state.obs)
-        action = epsilon_greedy(key_act, q, eps)
-        obs, env_state, reward, terminated, truncated, info = self.env.step(
-            key_env, state.env_state, action, env_params
-        )
+        action = epsilon_greedy(key, q, eps)
+        # The fixed-map env resets deterministically, so its key may be the actor's.
+        obs, env_state, reward, terminated, truncated, info = self.env.step(key, state.env_state, action, env_params)
         buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
         done = terminated | truncated
         ep_return = state.ep_return + reward
         ep_length = state.ep_length + 1
         pos = state.env_state.pos
-        q_max, v_here = jnp.max(q), state.v_star[pos[0], pos[1]]
+        # V*(s_t) is known on a fixed map; random maps change every episode (nan).
+        v_here = jnp.nan if self.random else state.v_star[pos[0], pos[1]]
+        q_max = jnp.max(q)
         step = StepInfo(
             q_max=q_max,
             v_star=v_here,
@@ -179,7 +203,6 @@ class Trainer:
             buffer=buffer,
             env_state=env_state,
             obs=obs,
-            key=key,
             env_steps=state.env_steps + 1,
             ep_return=jnp.where(done, 0.0, ep_return),
             ep_length=jnp.where(done, 0, ep_length),
@@ -199,11 +222,16 @@ class Trainer:
         )
         return td_loss(td, self.config.loss)
 
-    def _learn(self, state: TrainState) -> tuple[TrainState, chex.Array]:
-        """One gradient update on a uniform batch, then the (periodic, maybe soft) target update."""
+    def _learn(self, state: TrainState, key: chex.PRNGKey | None = None) -> tuple[TrainState, chex.Array]:
+        """One gradient update on a uniform batch, then the (periodic, maybe soft) target update.
+
+        ``key`` draws the batch; without one, it is split from ``state.key``.
+        """
         hp = state.hparams
-        key, key_sample = jax.random.split(state.key)
-        batch = replay_sample(state.buffer, key_sample, self.config.batch_size)
+        if key is None:
+            new_key, key = jax.random.split(state.key)
+            state = state.replace(key=new_key)
+        batch = replay_sample(state.buffer, key, self.config.batch_size)
         loss, grads = jax.value_and_grad(self.loss)(state.params, state.target_params, batch, hp)
         direction, opt_state = self.tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, jax.tree.map(lambda d: -hp.lr * d, direction))
@@ -214,27 +242,50 @@ class Trainer:
             learn_steps,
             hp.target_period,
         )
-        state = state.replace(
-            params=params, target_params=target_params, opt_state=opt_state, key=key, learn_steps=learn_steps
-        )
+        state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
         return state, loss
 
     def _update_cycle(self, state: TrainState, _=None):
-        """``train_freq`` env steps, then one update."""
-        state, steps = jax.lax.scan(self._act, state, None, length=self.config.train_freq)
-        state, loss = self._learn(state)
+        """``train_freq`` env steps, then one update (keys split once per cycle)."""
+        keys = jax.random.split(state.key, self.config.train_freq + 2)
+        state, steps = jax.lax.scan(self._act, state.replace(key=keys[0]), keys[2:])
+        state, loss = self._learn(state, keys[1])
         return state, (steps, loss)
+
+    def _greedy_scores(self, params, maps: EnvParams, v_star: chex.Array):
+        """Bias and greedy-walk scores on one map: (bias_mean, bias_start, q_start, success, optimal, length)."""
+        q_all = self.q_values(params, maps)
+        free = planning.nonterminal_mask(maps)
+        gap = jnp.max(q_all, axis=-1) - v_star
+        start = maps.start
+        walk = planning.greedy_rollout(q_all, maps)
+        bfs_len = planning.bfs_distances(maps)[start[0], start[1]]
+        return (
+            jnp.sum(jnp.where(free, gap, 0.0)) / jnp.maximum(free.sum(), 1),
+            gap[start[0], start[1]],
+            jnp.max(q_all[start[0], start[1]]),
+            walk.reached_goal,
+            walk.reached_goal & (walk.length == bfs_len),
+            walk.length,
+        )
 
     def _row(self, state: TrainState, _=None) -> tuple[TrainState, Metrics]:
         """``log_every`` env steps of training and one metrics row."""
+        if self.random:  # a fresh pool of training maps for this row's episodes
+            key, key_pool = jax.random.split(state.key)
+            state = state.replace(key=key, env_state=self.env.refill(key_pool, state.env_state, state.env_params))
         state, (steps, losses) = jax.lax.scan(self._update_cycle, state, None, length=self.config.updates_per_row)
-        env_params, hp = state.env_params, state.hparams
-        q_all = self.q_values(state.params, env_params)
-        free = planning.nonterminal_mask(env_params)
-        gap = jnp.max(q_all, axis=-1) - state.v_star
-        start = env_params.start
-        walk = planning.greedy_rollout(q_all, env_params)
-        bfs_len = planning.bfs_distances(env_params)[start[0], start[1]]
+        hp = state.hparams
+        if self.random:
+            scores = jax.vmap(self._greedy_scores, in_axes=(None, 0, 0))(state.params, state.eval_maps, state.v_star)
+            bias_mean, bias_start, q_start, success, optimal, length = (x.astype(jnp.float32).mean() for x in scores)
+            started = state.env_state.pool_next
+            fresh = jnp.minimum(started, self.pool_size) / jnp.maximum(started, 1)
+        else:
+            bias_mean, bias_start, q_start, success, optimal, length = self._greedy_scores(
+                state.params, state.env_params, state.v_star
+            )
+            fresh = jnp.float32(jnp.nan)
         n_ep = steps.done.sum()
 
         def per_episode(x):
@@ -248,17 +299,18 @@ class Trainer:
             v_running=state.v_running,
             q_visited=steps.q_max.mean(),
             v_visited=steps.v_star.mean(),
-            bias_mean=jnp.sum(jnp.where(free, gap, 0.0)) / jnp.maximum(free.sum(), 1),
-            bias_start=gap[start[0], start[1]],
-            q_start=jnp.max(q_all[start[0], start[1]]),
+            bias_mean=bias_mean,
+            bias_start=bias_start,
+            q_start=q_start,
             episodes=n_ep.astype(jnp.int32),
             episode_return=per_episode(steps.ep_return),
             episode_length=per_episode(steps.ep_length.astype(jnp.float32)),
             success_rate=per_episode(steps.success.astype(jnp.float32)),
             hazard_rate=per_episode(steps.hazard.astype(jnp.float32)),
-            greedy_success=walk.reached_goal,
-            greedy_optimal=walk.reached_goal & (walk.length == bfs_len),
-            greedy_length=walk.length,
+            greedy_success=success,
+            greedy_optimal=optimal,
+            greedy_length=length,
+            fresh_maps=jnp.asarray(fresh, jnp.float32),
         )
         return state, row
 
@@ -290,9 +342,16 @@ class Trainer:
             v_running=jnp.zeros((), jnp.float32),
             hparams=hparams,
             env_params=env_params,
-            v_star=planning.value_iteration(env_params, hparams.discount).v,
+            v_star=jnp.zeros(self.map_shape, jnp.float32),
         )
-        state, _ = jax.lax.scan(self._act, state, None, length=self.config.learning_starts)
+        if self.random:
+            maps = self.eval_maps(env_params)
+            v_star = jax.vmap(lambda m: planning.value_iteration(m, hparams.discount).v)(maps)
+            state = state.replace(v_star=v_star, eval_maps=maps)
+        else:
+            state = state.replace(v_star=planning.value_iteration(env_params, hparams.discount).v)
+        keys = jax.random.split(state.key, self.config.learning_starts + 1)
+        state, _ = jax.lax.scan(self._act, state.replace(key=keys[0]), keys[1:])
         return state
 
     def run(self, state: TrainState, num_rows: int) -> tuple[TrainState, Metrics]:
@@ -300,9 +359,32 @@ class Trainer:
         return jax.lax.scan(self._row, state, None, length=num_rows)
 
     def evaluate(self, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:
-        """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4))."""
+        """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4)).
+
+        On random maps: means over the validation maps (``length_ratio`` over the maps whose
+        walk succeeds, nan if none), and Q of shape (M, H, W, 4).
+        """
+        if self.random:
+            evaluation, q_all = self.evaluate_maps(state.params, state.eval_maps)
+            mean = jax.tree.map(lambda x: jnp.mean(x.astype(jnp.float32)), evaluation)
+            ok = evaluation.success
+            ratio = jnp.sum(jnp.where(ok, evaluation.length_ratio, 0.0)) / jnp.maximum(ok.sum(), 1)
+            return mean._replace(length_ratio=jnp.where(ok.any(), ratio, jnp.nan)), q_all
         q_all = self.q_values(state.params, state.env_params)
         return planning.evaluate_policy(q_all, state.env_params), q_all
+
+    def evaluate_maps(self, params, maps: EnvParams) -> tuple[planning.Evaluation, chex.Array]:
+        """Greedy policy of ``params`` on a batch of maps (M, ...): per-map Evaluation (M,) and Q (M, H, W, 4).
+
+        Works for any agent whose observation can be computed on those maps (a fixed-map
+        agent too: that is the baseline that cannot generalise).
+        """
+
+        def one(m):
+            q_all = self.q_values(params, m)
+            return planning.evaluate_policy(q_all, m), q_all
+
+        return jax.vmap(one)(maps)
 
     def train(
         self, key: chex.PRNGKey, hparams: HyperParams | None = None, env_params: EnvParams | None = None
@@ -328,10 +410,10 @@ def make_train(config: Config):
 _COMPILED: dict[tuple, Any] = {}
 
 
-def _compiled(config: Config, map_shape: tuple[int, int], n_devices: int):
+def _compiled(config: Config, n_devices: int):
     """The jitted, vmapped (and, with several devices, seed-sharded) train, cached by the
     config's static key: configs that differ only in traced fields share one program."""
-    cache_key = (config.static_key(map_shape), n_devices)
+    cache_key = (config.static_key(), n_devices)
     if cache_key not in _COMPILED:
         _COMPILED[cache_key] = _build(config, n_devices)
     return _COMPILED[cache_key]
@@ -346,7 +428,10 @@ def _build(config: Config, n_devices: int):
 
     mesh = Mesh(np.asarray(jax.devices()[:n_devices]), ("seeds",))
     spec = PartitionSpec("seeds")
-    return jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec))
+    # Seeds are independent: no collectives, so the varying-axis check adds nothing (and its
+    # loop-carry typing rejects the oracle's while loops over per-seed maps).
+    sharded = jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)
+    return jax.jit(sharded)
 
 
 def seed_keys(seed: int, n: int) -> chex.PRNGKey:
@@ -377,11 +462,13 @@ def train(
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
         raise ValueError(f"seeds: {seeds!r}; rule: a positive number of seeds")
     trainer_defaults = Trainer(config)
+    if trainer_defaults.random and env_params is not None and hasattr(env_params, "cells"):
+        raise ValueError("env_params: a random-map config takes a MapDistribution, not maps (EnvParams)")
     hparams = trainer_defaults.default_hparams() if hparams is None else hparams
     env_params = trainer_defaults.default_env_params() if env_params is None else env_params
     if jnp.ndim(hparams.lr) == 0:
         hparams = _broadcast(hparams, seeds)
-    if env_params.cells.ndim == 2:
+    if jnp.ndim(env_params.max_steps) == 0:
         env_params = _broadcast(env_params, seeds)
     n_devices = jax.device_count() if devices is None else int(devices)
     padded = -(-seeds // n_devices) * n_devices
@@ -389,7 +476,7 @@ def train(
     if padded != seeds:  # pad with copies of the first seed's settings; results dropped below
         pad = lambda x: jnp.concatenate([x, jnp.repeat(x[:1], padded - seeds, axis=0)])  # noqa: E731
         hparams, env_params = jax.tree.map(pad, hparams), jax.tree.map(pad, env_params)
-    fn = _compiled(config, trainer_defaults.map_shape, n_devices)
+    fn = _compiled(config, n_devices)
     result = fn(keys, hparams, env_params)
     if padded != seeds:
         result = jax.tree.map(lambda x: x[:seeds], result)

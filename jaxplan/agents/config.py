@@ -23,7 +23,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxplan.env import check_settings
+from jaxplan.env.gridworld import settings_problems
 from jaxplan.env.maps import format_problems
+from jaxplan.env.random_maps import distribution_problems, random_map_shape
 
 ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
 ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}
@@ -52,7 +54,7 @@ class Config:
     """Everything that defines a training run. Validated on construction (one ``ValueError``)."""
 
     algorithm: str = "double_dueling"  # dqn | double | dueling | double_dueling (improved) | tabular
-    map: str = "paper-5x5"  # preset name or ASCII map
+    map: str = "paper-5x5"  # preset name, ASCII map, or "random-HxW" (a fresh random map per episode)
     obs_mode: str = "offset"  # offset | onehot | grid
     max_steps: int = 100  # env time limit (steps); truncates, never terminates
     network: str = "mlp"  # mlp | cnn | table
@@ -74,6 +76,9 @@ class Config:
     max_grad_norm: float = 10.0  # global-norm clip; 0 disables
     total_steps: int = 25_000  # env steps in all, prefill included
     log_every: int = 1_000  # env steps per metrics row
+    wall_density: float = 0.2  # random maps only: probability that a cell is a wall
+    hazard_density: float = 0.1  # random maps only: probability that a cell is a hazard
+    num_eval_maps: int = 64  # random maps only: held-out validation maps scored every row
 
     def __post_init__(self):
         object.__setattr__(self, "algorithm", ALIASES.get(self.algorithm, self.algorithm))
@@ -180,11 +185,33 @@ class Config:
             p.append(f"network: 'table' is only for algorithm='tabular' (got {self.algorithm!r})")
         if self.network == "cnn" and self.obs_mode != "grid":
             p.append(f"network: 'cnn' needs obs_mode='grid' (got {self.obs_mode!r})")
-        _, env_problems = check_settings(self.map, self.max_steps, self.obs_mode)
-        p.extend(env_problems)
+        if self.random_maps:
+            p.extend(distribution_problems(self.map, self.wall_density, self.hazard_density))
+            p.extend(settings_problems(self.max_steps, self.obs_mode))
+            if (
+                isinstance(self.num_eval_maps, bool)
+                or not isinstance(self.num_eval_maps, int)
+                or self.num_eval_maps < 1
+            ):
+                p.append(f"num_eval_maps: {self.num_eval_maps!r}; rule: a positive integer")
+        else:
+            _, env_problems = check_settings(self.map, self.max_steps, self.obs_mode)
+            p.extend(env_problems)
         return p
 
     # ----------------------------------------------------------------- derived
+
+    @property
+    def random_maps(self) -> bool:
+        """Whether every episode draws a fresh random map (``map="random-HxW"``)."""
+        return random_map_shape(self.map) is not None
+
+    @property
+    def map_shape(self) -> tuple[int, int]:
+        """(H, W) of the map(s)."""
+        from jaxplan.env import get_map
+
+        return random_map_shape(self.map) or get_map(self.map).shape
 
     @property
     def double(self) -> bool:
@@ -222,13 +249,19 @@ class Config:
 
     TRACED = ("lr", "discount", "eps_start", "eps_end", "eps_decay_steps", "tau", "target_period")
 
-    def static_key(self, map_shape: tuple[int, int]) -> tuple:
-        """What fixes the compiled program: configs with equal keys share one compile."""
+    def static_key(self, map_shape: tuple[int, int] | None = None) -> tuple:
+        """What fixes the compiled program: configs with equal keys share one compile.
+
+        The traced fields, the map's contents (not its shape), the time limit and the map
+        densities are left out; the double flag is traced, so only dueling or not counts.
+        ``map_shape`` overrides the shape of ``map`` (for maps passed as batched params).
+        """
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for name in (*self.TRACED, "map", "max_steps"):
+        for name in (*self.TRACED, "map", "max_steps", "wall_density", "hazard_density"):
             fields.pop(name)
         fields["algorithm"] = "dueling" if self.dueling else ("tabular" if self.algorithm == "tabular" else "plain")
-        return (tuple(sorted(fields.items())), tuple(map_shape))
+        shape = self.map_shape if map_shape is None else tuple(map_shape)
+        return (tuple(sorted(fields.items())), shape, self.random_maps)
 
     def replace(self, **changes: Any) -> Config:
         """A copy with some fields changed (validated again)."""
@@ -278,16 +311,18 @@ _PAPER = dict(
     log_every=200,
 )
 
-# What learns reliably here (measured, see the issue note): Adam, Huber, 64x64, epsilon
-# annealed from 1.0, the same offset features and discount as the paper.
+# What learns reliably here (measured): Adam at 3e-4, Huber, 64x64, epsilon annealed from
+# 1.0, the paper's discount, and one-hot cells instead of the two offset features (on
+# paper-5x5, 16 seeds of DQN: 16/16 optimal with one-hot vs 14-15/16 with offsets at 1e-3
+# and 3-12/16 at 3e-4).
 _DEFAULT = dict(
-    obs_mode="offset",
+    obs_mode="onehot",
     network="mlp",
     hidden=(64, 64),
     init="default",
     loss="huber",
     optimizer="adam",
-    lr=1e-3,
+    lr=3e-4,
     discount=0.9,
     eps_start=1.0,
     eps_end=0.05,
@@ -328,12 +363,21 @@ _TABULAR = dict(
     log_every=1_000,
 )
 
+# The default preset on maps with more than LARGE_MAP_CELLS free cells (maze-10x10,
+# rooms-16x16): shortest paths of 20-30 moves need a longer budget and time limit, and a
+# discount of 0.95 keeps far-away values distinguishable (measured on maze-10x10, 8 seeds of
+# DQN at 100k steps: 8/8 optimal at 0.95, 7/8 at 0.9, 2/8 at 0.99).
+LARGE_MAP_CELLS = 30
+_DEFAULT_LARGE = dict(total_steps=100_000, eps_decay_steps=50_000, max_steps=400, discount=0.95, log_every=3_000)
+
 PRESETS = {"paper": _PAPER, "default": _DEFAULT}
 
 
 def preset(algorithm: str = "double_dueling", name: str = "default", **overrides: Any) -> Config:
     """The ``name`` preset (``"paper"`` or ``"default"``) for ``algorithm``, with overrides.
 
+    ``"default"`` on a map with more than ``LARGE_MAP_CELLS`` free cells takes the longer
+    budget of ``_DEFAULT_LARGE`` (fields given in ``overrides`` still win).
     ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
     ``"paper"`` it uses the paper's discount and epsilon).
     """
@@ -346,8 +390,19 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
             base.update(eps_start=0.1, eps_end=0.1, eps_decay_steps=1, total_steps=20_001, log_every=200)
     else:
         base = dict(PRESETS[name])
+    if name == "default" and _free_cells(overrides.get("map", Config.map)) > LARGE_MAP_CELLS:
+        base.update(_DEFAULT_LARGE)
     unknown = sorted(set(overrides) - set(field_names()))
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
     base.update(overrides)
     return Config(algorithm=algorithm, **base)
+
+
+def _free_cells(map_name) -> int:
+    """Empty cells of a map (0 when the map is invalid: validation reports it later)."""
+    from jaxplan.env import check_map
+    from jaxplan.env.constants import EMPTY
+
+    grid_map, problems = check_map(map_name)
+    return 0 if problems else int((grid_map.cells == EMPTY).sum())

@@ -21,8 +21,14 @@ def greedy_action(key: chex.PRNGKey, q: chex.Array) -> chex.Array:
 
 
 def epsilon_greedy(key: chex.PRNGKey, q: chex.Array, epsilon: chex.Array) -> chex.Array:
-    """A uniform random action with probability ``epsilon``, else a greedy one: () int32."""
-    key_explore, key_random, key_tie = jax.random.split(key, 3)
-    random_action = jax.random.randint(key_random, (), 0, q.shape[-1], dtype=jnp.int32)
-    explore = jax.random.uniform(key_explore) < epsilon
-    return jnp.where(explore, random_action, greedy_action(key_tie, q))
+    """A uniform random action with probability ``epsilon``, else a greedy one (random ties): () int32.
+
+    One draw of ``2 + num_actions`` uniforms serves the coin, the random action and the
+    tie-break noise (one PRNG call per step instead of four).
+    """
+    n = q.shape[-1]
+    u = jax.random.uniform(key, (2 + n,))
+    explore = u[0] < epsilon
+    random_action = jnp.minimum((u[1] * n).astype(jnp.int32), n - 1)
+    greedy = jnp.argmax(jnp.where(q >= jnp.max(q), u[2:], -1.0)).astype(jnp.int32)
+    return jnp.where(explore, random_action, greedy)
