@@ -426,7 +426,7 @@ def _build(config: Config, n_devices: int):
         return jax.jit(batched)
     from jax.sharding import Mesh, PartitionSpec
 
-    mesh = Mesh(np.asarray(jax.devices()[:n_devices]), ("seeds",))
+    mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("seeds",))
     spec = PartitionSpec("seeds")
     # Seeds are independent: no collectives, so the varying-axis check adds nothing (and its
     # loop-carry typing rejects the oracle's while loops over per-seed maps).
@@ -450,8 +450,12 @@ def train(
     hparams: HyperParams | None = None,
     env_params: EnvParams | None = None,
     devices: int | None = None,
+    keys: chex.PRNGKey | None = None,
 ) -> TrainResult:
     """Train ``seeds`` independent runs of ``config`` in one compiled program.
+
+    Run ``i`` uses key ``seed_keys(seed, seeds)[i]`` unless ``keys`` (``seeds`` typed keys)
+    are given, so a subset of runs can be reproduced (or shared out between hosts) exactly.
 
     ``hparams`` / ``env_params`` may be single (broadcast to every seed) or batched with a
     leading axis of size ``seeds``. With several visible devices the seed axis is sharded
@@ -470,12 +474,17 @@ def train(
         hparams = _broadcast(hparams, seeds)
     if jnp.ndim(env_params.max_steps) == 0:
         env_params = _broadcast(env_params, seeds)
-    n_devices = jax.device_count() if devices is None else int(devices)
+    keys = seed_keys(seed, seeds) if keys is None else keys
+    if keys.shape != (seeds,):
+        raise ValueError(f"keys: shape {keys.shape}; rule: one typed key per seed, shape ({seeds},)")
+    n_devices = jax.local_device_count() if devices is None else int(devices)
     padded = -(-seeds // n_devices) * n_devices
-    keys = seed_keys(seed, padded)
-    if padded != seeds:  # pad with copies of the first seed's settings; results dropped below
-        pad = lambda x: jnp.concatenate([x, jnp.repeat(x[:1], padded - seeds, axis=0)])  # noqa: E731
-        hparams, env_params = jax.tree.map(pad, hparams), jax.tree.map(pad, env_params)
+    if padded != seeds:  # pad with copies of the first run; their results are dropped below
+
+        def pad(x):
+            return jnp.concatenate([x, jnp.repeat(x[:1], padded - seeds, axis=0)])
+
+        keys, hparams, env_params = pad(keys), jax.tree.map(pad, hparams), jax.tree.map(pad, env_params)
     fn = _compiled(config, n_devices)
     result = fn(keys, hparams, env_params)
     if padded != seeds:

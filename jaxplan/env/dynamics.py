@@ -12,8 +12,6 @@ import jax.numpy as jnp
 from jaxplan.env import constants as C
 from jaxplan.env.types import EnvParams
 
-_MOVES = jnp.asarray(C.MOVES)  # (NUM_ACTIONS, 2) int32, order up, down, left, right
-
 
 class Outcome(NamedTuple):
     """The result of one move from one position."""
@@ -29,7 +27,7 @@ class Outcome(NamedTuple):
 def move(cells: chex.Array, pos: chex.Array, action: chex.Array) -> tuple[chex.Array, chex.Array]:
     """Apply ``action`` at ``pos`` on ``cells`` (H, W): returns (new_pos (2,), bumped ())."""
     h, w = cells.shape
-    target = pos + _MOVES[action]
+    target = pos + jnp.asarray(C.MOVES)[action]  # C.MOVES: (4, 2), order up, down, left, right
     inside = (target[0] >= 0) & (target[0] < h) & (target[1] >= 0) & (target[1] < w)
     # Clip before indexing: out-of-bounds reads clamp silently in JAX.
     safe = jnp.clip(target, 0, jnp.array([h - 1, w - 1], dtype=target.dtype))
