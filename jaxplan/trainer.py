@@ -180,7 +180,8 @@ class Trainer:
         eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
         q = self.network.apply(state.params, state.obs)
         action = epsilon_greedy(key, q, eps)
-        # The fixed-map env resets deterministically, so its key may be the actor's.
+        # Neither env draws randomness in step (a fixed map resets to its start; random maps come
+        # from the pool refilled per row), so the actor's key can serve both.
         obs, env_state, reward, terminated, truncated, info = self.env.step(key, state.env_state, action, env_params)
         buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
         done = terminated | truncated

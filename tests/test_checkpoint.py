@@ -1,0 +1,289 @@
+"""Checkpoints and resume: a run killed after its second checkpoint and resumed ends bitwise
+equal to an uninterrupted run; a damaged newest checkpoint is skipped; a changed config is
+refused; models load back.
+
+One tiny static config (tutorial-4x4, the paper preset, 6 metrics rows of 200 env steps,
+3 seeds, chunks of 2 rows) so every test shares the same compiled programs.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxplan import checkpoint
+from jaxplan.agents.config import Config, preset
+from jaxplan.checkpoint import CheckpointError, CheckpointWarning, train_chunked
+
+pytestmark = pytest.mark.xdist_group("checkpoint")
+
+CFG = preset("dqn", "paper", map="tutorial-4x4", total_steps=200 + 6 * 200, log_every=200)
+SEEDS = 3
+CHUNK = 2
+REPO = Path(__file__).resolve().parents[1]
+
+
+def subprocess_env() -> dict:
+    """A persistent JAX compilation cache for child processes (shared with test_cli's, which
+    compiles the same tiny program); the test process itself compiles as usual."""
+    cache = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
+    return os.environ | {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+
+
+def _leaves(tree):
+    """(dtype, shape, bytes) of every leaf, typed keys as key data: a bitwise fingerprint."""
+    out = []
+    for x in jax.tree.leaves(checkpoint._keys_to_data(tree)):
+        a = np.asarray(x)
+        out.append((a.dtype.str, a.shape, a.tobytes()))
+    return out
+
+
+def assert_bitwise(a, b):
+    assert jax.tree.structure(checkpoint._keys_to_data(a)) == jax.tree.structure(checkpoint._keys_to_data(b))
+    la, lb = _leaves(a), _leaves(b)
+    bad = [i for i, (x, y) in enumerate(zip(la, lb, strict=True)) if x != y]
+    assert not bad, f"{len(bad)} of {len(la)} leaves differ"
+
+
+def assert_same_result(a, b):
+    assert_bitwise(a.state, b.state)
+    assert_bitwise(a.metrics, b.metrics)
+    assert_bitwise(a.evaluation, b.evaluation)
+    assert_bitwise(a.q_table, b.q_table)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted chunked run with checkpoints: (result, run folder)."""
+    out = tmp_path_factory.mktemp("reference")
+    return train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK), out
+
+
+def _copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+# --------------------------------------------------------------------------- the kill test
+
+
+KILL_SCRIPT = textwrap.dedent(
+    """
+    import json, sys, time
+    from jaxplan.agents.config import Config
+    from jaxplan.checkpoint import train_chunked
+
+    config = Config(**json.loads(sys.argv[2]))
+
+    def hold(progress):
+        if progress.rows_done >= 4:  # a long third chunk: the test kills the process here
+            time.sleep(600)
+
+    train_chunked(config, int(sys.argv[3]), out_dir=sys.argv[1], chunk_rows=int(sys.argv[4]), callback=hold)
+    """
+)
+
+
+def test_resume_after_kill_is_bitwise_equal_to_uninterrupted_run(tmp_path, request):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILL_SCRIPT, str(out), json.dumps(CFG.to_dict()), str(SEEDS), str(CHUNK)],
+        cwd=REPO,
+        env=subprocess_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        reference_result, _ = request.getfixturevalue("reference")  # compiles while the child runs
+        second = out / "checkpoints" / "ckpt_000004.json"
+        deadline = time.monotonic() + 240
+        while not second.exists():
+            if proc.poll() is not None:
+                pytest.fail(f"the training subprocess exited early ({proc.returncode}): {proc.stderr.read().decode()}")
+            if time.monotonic() > deadline:
+                pytest.fail("no second checkpoint within 240 s")
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / checkpoint.MODEL_FILE).exists()
+    assert [rows for rows, _, _ in checkpoint.checkpoint_paths(out / "checkpoints")] == [4, 2]
+
+    seen = []
+    resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, callback=seen.append)
+    assert [p.resumed_from for p in seen] == [4] and seen[-1].rows_done == 6
+    assert_same_result(resumed, reference_result)
+    config, state = checkpoint.load_model(out)
+    assert config == CFG
+    assert_bitwise(state, reference_result.state)
+
+
+# --------------------------------------------------------------------------- damaged checkpoints
+
+
+def test_keeps_the_last_two_checkpoints(reference):
+    _, out = reference
+    ckpts = checkpoint.checkpoint_paths(out / "checkpoints")
+    assert [rows for rows, _, _ in ckpts] == [6, 4]
+    side = json.loads(ckpts[0][2].read_text())
+    assert side["rows_done"] == 6 and side["env_steps"] == CFG.total_steps
+    assert side["config_hash"] == checkpoint.spec_hash(checkpoint.run_spec(CFG, SEEDS, 0))
+    assert {"jax", "flax", "numpy"} <= set(side["versions"])
+    assert not list(out.rglob("*.tmp-*"))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "sidecar"])
+def test_damaged_newest_checkpoint_is_skipped(reference, tmp_path, damage):
+    reference_result, src = reference
+    out = _copy_run(src, tmp_path / "run")
+    payload = out / "checkpoints" / "ckpt_000006.msgpack"
+    if damage == "truncate":
+        data = payload.read_bytes()
+        payload.write_bytes(data[: len(data) // 2])
+    elif damage == "flip":
+        data = bytearray(payload.read_bytes())
+        data[len(data) // 3] ^= 0x01
+        payload.write_bytes(bytes(data))
+    else:
+        (out / "checkpoints" / "ckpt_000006.json").write_text('{"rows_done": 6, "config_ha')
+    seen = []
+    with pytest.warns(CheckpointWarning, match="ckpt_000006"):
+        resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, callback=seen.append)
+    assert [p.resumed_from for p in seen] == [4]
+    assert_same_result(resumed, reference_result)
+
+
+def test_every_checkpoint_damaged_starts_fresh_with_a_warning(reference, tmp_path):
+    reference_result, src = reference
+    out = _copy_run(src, tmp_path / "run")
+    for _, payload, _ in checkpoint.checkpoint_paths(out / "checkpoints"):
+        payload.write_bytes(b"")
+    with pytest.warns(CheckpointWarning) as record:
+        resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True)
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 3
+    assert "ckpt_000006" in messages[0] and "ckpt_000004" in messages[1] and "starting from scratch" in messages[2]
+    assert_same_result(resumed, reference_result)
+
+
+def test_payload_of_another_config_is_rejected_by_shape(reference):
+    _, out = reference
+    data = (out / checkpoint.MODEL_FILE).read_bytes()
+    template = checkpoint.template_state(CFG.replace(hidden=(12,)), SEEDS)
+    with pytest.raises(CheckpointError, match="expected"):
+        checkpoint._deserialize(data, template, "threefry2x32", SEEDS)
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(config=CFG.replace(lr=2e-3)), r"lr: 0\.001 -> 0\.002"),
+        (dict(config=CFG.replace(algorithm="double")), r"algorithm: 'dqn' -> 'double'"),
+        (dict(seeds=SEEDS + 1), r"seeds: 3 -> 4"),
+        (dict(seed=7), r"seed: 0 -> 7"),
+    ],
+)
+def test_resume_with_a_changed_run_is_refused(reference, tmp_path, kwargs, message):
+    _, src = reference
+    out = _copy_run(src, tmp_path / "run")
+    args = dict(config=CFG, seeds=SEEDS, seed=0) | kwargs
+    with pytest.raises(CheckpointError, match=message) as info:
+        train_chunked(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
+    assert "\n" not in str(info.value) and "different run" in str(info.value)
+    (out / checkpoint.CONFIG_FILE).unlink()  # the checkpoints' sidecars refuse it too
+    with pytest.raises(CheckpointError, match=message):
+        train_chunked(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
+
+
+def test_training_into_a_used_folder_without_resume_is_refused(reference):
+    _, out = reference
+    with pytest.raises(CheckpointError, match="already holds a run"):
+        train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="seeds"):
+        train_chunked(CFG, 0)
+    with pytest.raises(ValueError, match="chunk_rows"):
+        train_chunked(CFG, 1, chunk_rows=0)
+
+
+# --------------------------------------------------------------------------- models and files
+
+
+def test_model_loads_back_and_evaluates(reference, tmp_path):
+    reference_result, src = reference
+    config, state = checkpoint.load_model(src)
+    assert isinstance(config, Config) and config == CFG
+    assert_bitwise(state, reference_result.state)
+    run = checkpoint.load_run(src / checkpoint.MODEL_FILE)
+    assert_bitwise(run.metrics, reference_result.metrics)
+    evaluation, q_table = checkpoint.evaluate_model(config, state)
+    assert_bitwise(evaluation, reference_result.evaluation)
+    assert_bitwise(q_table, reference_result.q_table)
+
+    out = _copy_run(src, tmp_path / "run")
+    model = out / checkpoint.MODEL_FILE
+    model.write_bytes(model.read_bytes()[:-10])
+    with pytest.raises(CheckpointError, match="checksum"):
+        checkpoint.load_model(out)
+    with pytest.raises(CheckpointError, match="config.json"):
+        checkpoint.load_model(tmp_path)
+
+
+def test_atomic_write_keeps_the_old_file_when_a_write_fails(tmp_path, monkeypatch):
+    target = tmp_path / "f.bin"
+    checkpoint.atomic_write(target, b"old")
+
+    def broken_fsync(fd):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "fsync", broken_fsync)
+    with pytest.raises(OSError, match="disk full"):
+        checkpoint.atomic_write(target, b"new")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
+
+
+def test_default_chunk_rows():
+    assert checkpoint.default_chunk_rows(24) == 3
+    assert checkpoint.default_chunk_rows(100) == 20
+    assert checkpoint.default_chunk_rows(1) == 1
+    assert checkpoint.default_chunk_rows(97) == 13
+
+
+@pytest.mark.slow
+def test_chunk_size_does_not_change_the_result(reference):
+    """Measured: the scan bodies are the same programs, so any chunking (here 4 + a 2-row
+    remainder, and no folder) gives the same bits."""
+    reference_result, _ = reference
+    assert_same_result(train_chunked(CFG, SEEDS, chunk_rows=4), reference_result)
+
+
+@pytest.mark.slow
+def test_chunked_equals_one_shot_train(reference):
+    """``jaxplan.trainer.train`` (one fused program) and the chunked driver agree bitwise on CPU."""
+    from jaxplan.trainer import train
+
+    reference_result, _ = reference
+    assert_same_result(train(CFG, SEEDS), reference_result)

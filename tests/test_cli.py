@@ -1,0 +1,247 @@
+"""The ``jaxplan`` command line: every command's --help, one-line errors for bad keys and bad
+values, a tiny train -> evaluate round trip, and the pass-through commands.
+
+Subprocesses run ``python -m jaxplan.cli`` (what the console script calls) with a persistent
+JAX compilation cache shared with ``test_checkpoint``'s subprocess (same tiny program).
+"""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import types
+from pathlib import Path
+
+import pytest
+
+from jaxplan import cli
+
+pytestmark = pytest.mark.xdist_group("checkpoint")
+
+REPO = Path(__file__).resolve().parents[1]
+COMMANDS = ["train", "evaluate", "presets", "compare", "sweep", "render", "view"]
+TINY = ["-a", "dqn", "-p", "paper", "-m", "tutorial-4x4", "--set", "total_steps=1400", "log_every=200"]
+
+
+def _env() -> dict:
+    cache = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
+    return os.environ | {
+        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+
+
+def jaxplan(*args, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "jaxplan.cli", *map(str, args)],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def assert_one_line_error(stderr: str, field: str, code: int, expected: int = 2):
+    assert code == expected, stderr
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith(f"jaxplan: error: {field}"), lines[0]
+
+
+# --------------------------------------------------------------------------- help
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_every_command_has_help(command):
+    proc = jaxplan(*([command] if command else []), "--help", timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"usage: jaxplan{' ' + command if command else ''}")
+    assert proc.stderr == ""
+
+
+def test_help_does_not_import_jax():
+    code = "import sys; from jaxplan import cli; cli.build_parser(); print('jax' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.stdout.strip() == "False", proc.stderr
+
+
+# --------------------------------------------------------------------------- one-line errors
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--set", "nosuchkey=1"], "nosuchkey: unknown config key"),
+        (["--set", "lr=abc"], "lr: 'abc' is not a number"),
+        (["--set", "lr=-1"], "lr: -1.0"),
+        (["--map", "nosuchmap"], "map: 'nosuchmap' is not a preset"),
+    ],
+)
+def test_bad_keys_and_values_are_one_line_errors(args, field):
+    proc = jaxplan("train", *args, timeout=120)
+    assert_one_line_error(proc.stderr, field, proc.returncode)
+    assert proc.stdout == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "field"),
+    [
+        (["train", "--set", "lerning_rate=1"], "lerning_rate: unknown config key"),
+        (["train", "--set", "lrr=1"], "lrr: unknown config key; did you mean lr?"),
+        (["train", "--set", "hidden=a,b"], "hidden: 'a,b' is not a list of integers"),
+        (["train", "--set", "batch_size=1.5"], "batch_size: '1.5' is not an integer"),
+        (["train", "--set", "batch_size=0"], "batch_size: 0; rule: a positive integer"),
+        (["train", "--set", "eps_end=0.9", "eps_start=0.1"], "eps_end"),
+        (["train", "--set", "algorithm=sarsa"], "algorithm: 'sarsa' is unknown"),
+        (["train", "--set", "lr"], "--set: 'lr' is not key=value"),
+        (["train", "--preset", "fast"], "preset: 'fast' is unknown"),
+        (["train", "--map", "S..\n###\n..G"], "map: goal (2, 2) is unreachable"),
+        (["train", "--map", "S..\n.."], "map: row 1 has 2 characters"),
+        (["train", "--seeds", "0"], "argument --seeds"),
+        (["train", "--seeds", "many"], "argument --seeds"),
+        (["train", "--chunk-rows", "-2"], "argument --chunk-rows"),
+        (["train", "--config", "/no/such/file.json"], "config: cannot read"),
+        (["train", "--bogus"], "unrecognized arguments: --bogus"),
+        (["evaluate", "/no/such/run"], "model:"),
+        (["frobnicate"], "argument COMMAND: invalid choice"),
+        ([], "the following arguments are required"),
+    ],
+)
+def test_more_one_line_errors_in_process(argv, field, capsys):
+    code = cli.main(argv)
+    captured = capsys.readouterr()
+    assert_one_line_error(captured.err, field, code)
+    assert captured.out == ""
+
+
+def test_multiple_config_problems_stay_on_one_line(capsys):
+    code = cli.main(["train", "--set", "lr=-1", "batch_size=0"])
+    err = capsys.readouterr().err
+    assert_one_line_error(err, "", code)
+    assert "lr: -1.0" in err and "batch_size: 0" in err
+
+
+# --------------------------------------------------------------------------- config building
+
+
+def test_parse_value_types():
+    assert cli.parse_value("total_steps", "1e4", int) == 10_000
+    assert cli.parse_value("total_steps", "10_000", int) == 10_000
+    assert cli.parse_value("lr", "3e-4", float) == 3e-4
+    assert cli.parse_value("hidden", "64,64", tuple[int, ...]) == (64, 64)
+    assert cli.parse_value("hidden", "(32, 16)", tuple[int, ...]) == (32, 16)
+    assert cli.parse_value("hidden", "", tuple[int, ...]) == ()
+    assert cli.parse_value("map", "paper-5x5", str) == "paper-5x5"
+    with pytest.raises(cli.CLIError, match="^lr: "):
+        cli.parse_value("lr", "fast", float)
+
+
+def test_build_config_layers_preset_file_map_and_sets(tmp_path):
+    from jaxplan.agents.config import preset
+
+    spec = tmp_path / "c.json"
+    spec.write_text(json.dumps({"algorithm": "double", "lr": 0.002, "hidden": [32], "batch_size": "16"}))
+    config = cli.build_config(None, "paper", "tutorial-4x4", str(spec), ["lr=5e-3", "hidden=8,8"])
+    assert config == preset("double", "paper", map="tutorial-4x4", lr=5e-3, hidden=(8, 8), batch_size=16)
+    run_json = tmp_path / "config.json"  # a run folder's config.json is accepted as is
+    run_json.write_text(json.dumps({"config": config.to_dict(), "seeds": 3}))
+    assert cli.build_config(config_file=str(run_json)) == config
+    spec.write_text(json.dumps({"learning_rate": 0.1}))
+    with pytest.raises(cli.CLIError, match="^learning_rate: unknown config key"):
+        cli.build_config(config_file=str(spec))
+    spec.write_text("{not json")
+    with pytest.raises(cli.CLIError, match="^config: .* is not valid JSON"):
+        cli.build_config(config_file=str(spec))
+
+
+def test_presets_lists_maps_and_presets(capsys):
+    assert cli.main(["presets", "--draw"]) == 0
+    out = capsys.readouterr().out
+    for word in ("paper-5x5", "tutorial-4x4", "maze-10x10", "paper", "default", "tabular", "rmsprop", "S...."):
+        assert word in out
+
+
+# --------------------------------------------------------------------------- train -> evaluate
+
+
+def test_train_then_evaluate_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    proc = jaxplan("train", *TINY, "--seeds", 3, "--chunk-rows", 2, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "greedy path from the start" in proc.stdout and "final loss" in proc.stdout
+    assert "bias max_a Q - V* at start" in proc.stdout and "optimal" in proc.stdout
+    assert len(proc.stdout.splitlines()) <= 24  # one screen
+    assert "row 6/6" in proc.stderr
+    assert (out / "model.msgpack").is_file() and (out / "config.json").is_file()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "ckpt_000004.json",
+        "ckpt_000004.msgpack",
+        "ckpt_000006.json",
+        "ckpt_000006.msgpack",
+    ]
+
+    proc = jaxplan("evaluate", out)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "dqn trained on tutorial-4x4, 3 seeds, 1400 env steps" in lines[0]
+    assert [line.split()[0] for line in lines[3:]] == ["0", "1", "2", "mean"]
+
+    # in-process from here: no compile beyond the evaluation program
+    assert cli.main(["evaluate", str(out), "--map", "maze-10x10"]) == 2
+    assert_one_line_error(capsys.readouterr().err, "map: shape (10, 10) differs", 2)
+    assert cli.main(["train", "--out", str(out), *TINY, "--seeds", "3"]) == 2
+    assert_one_line_error(capsys.readouterr().err, "out:", 2)
+    assert cli.main(["train", "--resume", "--out", str(out), *TINY, "lr=0.5", "--seeds", "3"]) == 2
+    assert_one_line_error(capsys.readouterr().err, "config:", 2)
+    # --resume with only --out reads the run's config back; a finished run just re-summarises
+    assert cli.main(["train", "--resume", "--out", str(out), "-q"]) == 0
+    assert "greedy path from the start" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- pass-through commands
+
+
+def test_compare_runs_the_script_with_the_remaining_args(tmp_path, monkeypatch, capfd):
+    script = tmp_path / "compare.py"
+    script.write_text("import sys\nprint('ARGS', sys.argv[1:])\nsys.exit(3)\n")
+    monkeypatch.setattr(cli, "COMPARE_SCRIPT", script)
+    assert cli.main(["compare", "--quick", "--seeds", "2"]) == 3
+    assert "ARGS ['--quick', '--seeds', '2']" in capfd.readouterr().out
+    assert cli.main(["compare", "--", "--help"]) == 3
+    assert "ARGS ['--help']" in capfd.readouterr().out
+    monkeypatch.setattr(cli, "COMPARE_SCRIPT", tmp_path / "missing.py")
+    code = cli.main(["compare", "--quick"])
+    assert_one_line_error(capfd.readouterr().err, "compare: ", code, expected=1)
+
+
+def test_compare_script_location():
+    assert REPO / "experiments" / "compare.py" == cli.COMPARE_SCRIPT
+
+
+@pytest.mark.parametrize(
+    ("command", "module", "attr"),
+    [("sweep", "jaxplan.sweep", "main"), ("render", "jaxplan.render", "main"), ("view", "jaxplan.render", "view_main")],
+)
+def test_module_commands_forward_their_args(command, module, attr, monkeypatch, capsys):
+    calls = []
+
+    def fake_main(argv):
+        calls.append(argv)
+        if argv == ["--exit"]:
+            raise SystemExit(4)
+
+    monkeypatch.setitem(sys.modules, module, types.SimpleNamespace(**{attr: fake_main}))
+    assert cli.main([command, "--grid", "a.toml", "-n", "2"]) == 0
+    assert cli.main([command, "--", "--help"]) == 0
+    assert cli.main([command, "--exit"]) == 4
+    assert calls == [["--grid", "a.toml", "-n", "2"], ["--help"], ["--exit"]]
+
+    monkeypatch.setitem(sys.modules, module, types.SimpleNamespace())
+    code = cli.main([command])
+    assert_one_line_error(capsys.readouterr().err, f"{command}: {module}.{attr} does not exist", code, expected=1)
+    monkeypatch.setitem(sys.modules, module, None)  # the module is not there at all
+    code = cli.main([command])
+    assert_one_line_error(capsys.readouterr().err, f"{command}: {module} is not available", code, expected=1)
