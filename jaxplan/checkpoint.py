@@ -49,7 +49,7 @@ from flax import serialization
 from jaxplan import planning
 from jaxplan.agents.config import Config, HyperParams
 from jaxplan.env.types import EnvParams
-from jaxplan.trainer import Metrics, Trainer, TrainResult, TrainState, seed_keys
+from jaxplan.trainer import Metrics, Trainer, TrainResult, TrainState, batch_inputs, seed_keys
 
 FORMAT = 1
 CONFIG_FILE = "config.json"
@@ -437,17 +437,7 @@ def _program(config: Config, map_shape: tuple[int, int], what: str, rows: int = 
 
 
 def _batched_inputs(trainer: Trainer, seeds: int, seed: int, hparams, env_params):
-    hparams = trainer.default_hparams() if hparams is None else hparams
-    env_params = trainer.default_env_params() if env_params is None else env_params
-
-    def broadcast(tree):
-        return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds, *jnp.shape(x))), tree)
-
-    if jnp.ndim(hparams.lr) == 0:
-        hparams = broadcast(hparams)
-    if jnp.ndim(env_params.max_steps) == 0:  # one map (or map distribution) for every seed
-        env_params = broadcast(env_params)
-    return seed_keys(seed, seeds), hparams, env_params
+    return (seed_keys(seed, seeds), *batch_inputs(trainer, seeds, hparams, env_params))
 
 
 def template_state(config: Config, seeds: int, seed: int = 0) -> TrainState:

@@ -440,8 +440,23 @@ def seed_keys(seed: int, n: int) -> chex.PRNGKey:
     return jax.random.split(jax.random.key(seed), n)
 
 
-def _broadcast(tree, n: int):
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), tree)
+def batch_inputs(trainer: Trainer, seeds: int, hparams=None, env_params=None) -> tuple[HyperParams, Any]:
+    """``(hparams, env_params)`` with the trainer's defaults filled in and a leading seed axis.
+
+    Single values are broadcast to every seed; inputs already batched (a leading axis on
+    ``hparams.lr`` / ``env_params.max_steps``) pass through unchanged.
+    """
+    hparams = trainer.default_hparams() if hparams is None else hparams
+    env_params = trainer.default_env_params() if env_params is None else env_params
+
+    def broadcast(tree):
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds, *jnp.shape(x))), tree)
+
+    if jnp.ndim(hparams.lr) == 0:
+        hparams = broadcast(hparams)
+    if jnp.ndim(env_params.max_steps) == 0:  # one map (or map distribution) for every seed
+        env_params = broadcast(env_params)
+    return hparams, env_params
 
 
 def train(
@@ -469,12 +484,7 @@ def train(
     trainer_defaults = Trainer(config)
     if trainer_defaults.random and env_params is not None and hasattr(env_params, "cells"):
         raise ValueError("env_params: a random-map config takes a MapDistribution, not maps (EnvParams)")
-    hparams = trainer_defaults.default_hparams() if hparams is None else hparams
-    env_params = trainer_defaults.default_env_params() if env_params is None else env_params
-    if jnp.ndim(hparams.lr) == 0:
-        hparams = _broadcast(hparams, seeds)
-    if jnp.ndim(env_params.max_steps) == 0:
-        env_params = _broadcast(env_params, seeds)
+    hparams, env_params = batch_inputs(trainer_defaults, seeds, hparams, env_params)
     keys = seed_keys(seed, seeds) if keys is None else keys
     if keys.shape != (seeds,):
         raise ValueError(f"keys: shape {keys.shape}; rule: one typed key per seed, shape ({seeds},)")
