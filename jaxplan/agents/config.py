@@ -392,6 +392,9 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
         base = dict(PRESETS[name])
     if name == "default" and _free_cells(overrides.get("map", Config.map)) > LARGE_MAP_CELLS:
         base.update(_DEFAULT_LARGE)
+        # Keep the budget a whole number of rows after this preset's own prefill.
+        rows = round((base["total_steps"] - base["learning_starts"]) / base["log_every"])
+        base["total_steps"] = base["learning_starts"] + rows * base["log_every"]
     unknown = sorted(set(overrides) - set(field_names()))
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
