@@ -816,11 +816,28 @@ def _run_call(
     args = (keys, hparams, env_params)
     config = cells[0].config
     chunks = _chunk_lengths(config.num_rows, spec.chunks)
-    on_note("compiling")
-    progs, compile_s = _programs(config, cells[0].map.shape, args, chunks)
-    on_note("")
-    t0 = time.perf_counter()
-    if "train" in progs:
+    if len(chunks) == 1 and jax.local_device_count() > 1:
+        # Several devices: the batch driver shards the lanes across them (same keys, same cells).
+        from jaxplan.trainer import train
+
+        on_note("compiling + training (sharded)")
+        t0 = time.perf_counter()
+        on_chunk(0, 1)
+        result = jax.block_until_ready(
+            train(config, seeds=int(keys.shape[0]), keys=keys, hparams=hparams, env_params=env_params)
+        )
+        on_chunk(1, 1)
+        on_note("")
+        progs, compile_s = {"sharded": None}, 0.0
+        evaluation, metrics = result.evaluation, result.metrics
+    else:
+        on_note("compiling")
+        progs, compile_s = _programs(config, cells[0].map.shape, args, chunks)
+        on_note("")
+        t0 = time.perf_counter()
+    if "sharded" in progs:
+        pass
+    elif "train" in progs:
         on_chunk(0, 1)
         result = jax.block_until_ready(progs["train"](*args))
         evaluation, metrics = result.evaluation, result.metrics
