@@ -110,6 +110,16 @@ class TrainResult(NamedTuple):
     q_table: chex.Array  # (H, W, 4) learned Q at every cell at the end
 
 
+def as_typed_key(key) -> chex.PRNGKey:
+    """A typed key from a typed key, a legacy uint32 (2,) key, or an integer seed."""
+    key = jnp.asarray(key)
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    if key.dtype == jnp.uint32 and key.shape == (2,):
+        return jax.random.wrap_key_data(key)
+    return jax.random.key(key)
+
+
 def _optimizer(config: Config) -> optax.GradientTransformation:
     """The update direction; the (traced) learning rate multiplies it in ``_learn``."""
     direction = {
@@ -323,7 +333,7 @@ class Trainer:
         """A fresh carry, after the prefill scan of ``learning_starts`` env steps."""
         hparams = self.default_hparams() if hparams is None else hparams
         env_params = self.default_env_params() if env_params is None else env_params
-        key = jax.random.key(key) if jnp.issubdtype(jnp.asarray(key).dtype, jnp.integer) else key
+        key = as_typed_key(key)
         key_net, key_reset, key_run = jax.random.split(key, 3)
         obs, env_state = self.env.reset(key_reset, env_params)
         params = self.network.init(key_net, obs)

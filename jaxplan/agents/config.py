@@ -20,6 +20,7 @@ from typing import Any
 
 import chex
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxplan.env import check_settings
@@ -81,6 +82,10 @@ class Config:
     num_eval_maps: int = 64  # random maps only: held-out validation maps scored every row
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):  # numpy scalars become Python numbers (equal, hashable)
+            value = getattr(self, f.name)
+            if isinstance(value, np.generic):
+                object.__setattr__(self, f.name, value.item())
         object.__setattr__(self, "algorithm", ALIASES.get(self.algorithm, self.algorithm))
         object.__setattr__(
             self, "hidden", tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else self.hidden

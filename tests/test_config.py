@@ -1,0 +1,253 @@
+"""The training config: validation naming the field, presets, hashability, static keys."""
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan.agents.config import ALGORITHMS, Config, field_names, preset
+
+DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
+
+
+def _raises_naming(field: str, **kwargs):
+    with pytest.raises(ValueError) as info:
+        Config(**kwargs)
+    message = str(info.value)
+    assert f"{field}:" in message, message
+    return message
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("algorithm", "a2c"), ("network", "transformer"), ("loss", "l1"), ("optimizer", "lion"), ("init", "xavier")],
+)
+def test_unknown_choice_names_the_field_and_value(field, value):
+    message = _raises_naming(field, **{field: value})
+    assert repr(value) in message
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.01, 2, math.nan, math.inf, -math.inf])
+def test_discount_outside_unit_interval(value):
+    _raises_naming("discount", discount=value)
+
+
+@pytest.mark.parametrize("value", [0.0, 0, 1.0, 1])
+def test_discount_bounds_are_allowed(value):
+    assert Config(discount=value).discount == value
+
+
+@pytest.mark.parametrize("value", [0.0, -1e-3, math.nan, math.inf, -math.inf, True, "0.001", None])
+def test_learning_rate_not_positive_or_not_finite(value):
+    _raises_naming("lr", lr=value)
+
+
+def test_batch_larger_than_buffer():
+    message = _raises_naming("batch_size", batch_size=65, buffer_size=64, learning_starts=100)
+    assert "buffer_size" in message
+
+
+def test_batch_equal_to_buffer_is_allowed():
+    Config(batch_size=64, buffer_size=64)
+
+
+def test_learning_start_smaller_than_batch():
+    message = _raises_naming("learning_starts", learning_starts=63, batch_size=64, total_steps=1063, log_every=100)
+    assert "batch_size" in message
+
+
+@pytest.mark.parametrize("field", ["eps_start", "eps_end"])
+@pytest.mark.parametrize("value", [-0.01, 1.5, math.nan, math.inf])
+def test_epsilon_outside_unit_interval(field, value):
+    others = {"eps_start": 1.0, "eps_end": 0.0}
+    others[field] = value
+    _raises_naming(field, **others)
+
+
+def test_rising_epsilon_schedule():
+    message = _raises_naming("eps_end", eps_start=0.1, eps_end=0.5)
+    assert "rise" in message
+
+
+def test_constant_epsilon_schedule_is_allowed():
+    assert Config(eps_start=0.3, eps_end=0.3).eps_end == 0.3
+
+
+@pytest.mark.parametrize(
+    "field", ["target_period", "train_freq", "total_steps", "buffer_size", "batch_size", "learning_starts"]
+)
+@pytest.mark.parametrize("value", [0, -5, 2.5, True])
+def test_non_positive_integer_fields(field, value):
+    _raises_naming(field, **{field: value})
+
+
+@pytest.mark.parametrize("hidden", [(0,), (64, -1), (64, 2.5), (True,), "64"])
+def test_non_positive_hidden_widths(hidden):
+    _raises_naming("hidden", hidden=hidden)
+
+
+@pytest.mark.parametrize("tau", [0.0, -0.5, 1.5, math.nan])
+def test_tau_outside_half_open_unit_interval(tau):
+    _raises_naming("tau", tau=tau)
+
+
+def test_several_problems_are_reported_together():
+    with pytest.raises(ValueError) as info:
+        Config(algorithm="nope", lr=-1.0, discount=1.5, eps_start=0.1, eps_end=0.2, target_period=0, hidden=(0,))
+    message = str(info.value)
+    for field in ("algorithm", "lr", "discount", "eps_end", "target_period", "hidden"):
+        assert f"{field}:" in message, message
+    assert message.startswith("6 problems")
+
+
+def test_total_steps_must_leave_whole_metric_rows():
+    _raises_naming("total_steps", total_steps=25_500, learning_starts=1_000, log_every=1_000)
+    _raises_naming("total_steps", total_steps=1_000, learning_starts=1_000, log_every=1_000)
+
+
+def test_network_and_observation_must_fit_together():
+    _raises_naming("network", network="cnn", obs_mode="offset")
+    _raises_naming("network", network="table", obs_mode="onehot")  # table only for tabular
+    _raises_naming("network", algorithm="tabular", network="mlp")
+
+
+def test_bad_map_or_time_limit_is_reported():
+    with pytest.raises(ValueError, match="max_steps"):
+        Config(max_steps=0)
+    with pytest.raises(ValueError):
+        Config(map="no-such-map")
+
+
+def test_replace_validates_again_and_rejects_unknown_keys():
+    config = Config()
+    assert config.replace(lr=0.5).lr == 0.5
+    with pytest.raises(ValueError, match="lr:"):
+        config.replace(lr=-0.5)
+    with pytest.raises(ValueError, match="learning_rate"):
+        config.replace(learning_rate=0.5)
+
+
+# --------------------------------------------------------------------------- presets
+
+
+@pytest.mark.parametrize("name", ["paper", "default"])
+@pytest.mark.parametrize("algorithm", [*ALGORITHMS, "improved"])
+def test_every_preset_builds(algorithm, name):
+    config = preset(algorithm, name)
+    assert config.algorithm == ("double_dueling" if algorithm == "improved" else algorithm)
+    assert config.num_rows > 0
+
+
+def test_improved_is_an_alias_of_double_dueling():
+    assert preset("improved", "paper") == preset("double_dueling", "paper")
+    assert Config(algorithm="improved").algorithm == "double_dueling"
+
+
+@pytest.mark.parametrize("algorithm", DQN_ALGORITHMS)
+def test_paper_preset_is_table_one_with_the_tutorial_loop(algorithm):
+    c = preset(algorithm, "paper")
+    assert c.discount == 0.9
+    assert c.eps_start == c.eps_end == 0.1  # greedy probability 0.9, fixed
+    assert c.buffer_size == 500
+    assert c.target_period == 200 and c.tau == 1.0  # hard copy every 200 learn steps
+    assert c.batch_size == 32
+    assert c.learning_starts == 200
+    assert c.train_freq == 5
+    assert c.optimizer == "rmsprop"
+    assert c.lr == 1e-3
+    assert c.hidden == (10,)
+    assert c.loss == "mse"
+    assert c.network == "mlp" and c.obs_mode == "offset" and c.init == "tutorial"
+
+
+@pytest.mark.parametrize("algorithm", DQN_ALGORITHMS)
+def test_preset_double_and_dueling_flags(algorithm):
+    c = preset(algorithm, "default")
+    assert c.double == (algorithm in ("double", "double_dueling"))
+    assert c.dueling == (algorithm in ("dueling", "double_dueling"))
+    assert bool(c.hyperparams().double) == c.double
+
+
+def test_tabular_preset_is_a_q_table_on_one_hot_cells():
+    for name in ("paper", "default"):
+        c = preset("tabular", name)
+        assert c.network == "table" and c.obs_mode == "onehot"
+    assert preset("tabular", "paper").eps_start == preset("tabular", "paper").eps_end == 0.1
+
+
+def test_preset_overrides_and_errors():
+    assert preset("dqn", "default", lr=0.01, map="tutorial-4x4").lr == 0.01
+    with pytest.raises(ValueError, match="preset"):
+        preset("dqn", "fancy")
+    with pytest.raises(ValueError, match="learning_rate"):
+        preset("dqn", "default", learning_rate=0.1)
+    with pytest.raises(ValueError, match="algorithm:"):
+        preset("sarsa", "default")
+
+
+# --------------------------------------------------------------------------- frozen, hashable, static
+
+
+def test_config_is_frozen_and_hashable():
+    c = preset("dqn", "paper")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.lr = 0.5
+    assert hash(c) == hash(preset("dqn", "paper"))
+    assert c == preset("dqn", "paper")
+    assert len({c, preset("dqn", "paper"), preset("double", "paper")}) == 2
+    assert isinstance(c.hidden, tuple)
+    assert Config(hidden=[32, 32]).hidden == (32, 32)  # lists are frozen into tuples
+    hash(Config(hidden=[32, 32]))
+
+
+def test_to_dict_round_trips():
+    c = preset("dueling", "default", map="tutorial-4x4")
+    d = c.to_dict()
+    assert set(d) == set(field_names())
+    assert Config(**d) == c
+
+
+def test_hyperparams_carry_the_traced_fields():
+    c = preset("double", "default", lr=3e-4, discount=0.95, tau=0.5, target_period=7)
+    hp = c.hyperparams()
+    assert float(hp.lr) == pytest.approx(3e-4)
+    assert float(hp.discount) == pytest.approx(0.95)
+    assert float(hp.tau) == 0.5
+    assert int(hp.target_period) == 7 and hp.target_period.dtype == jnp.int32
+    assert bool(hp.double)
+
+
+def test_static_key_shares_compiles_between_double_and_plain_targets():
+    shape = (5, 5)
+    for name in ("paper", "default"):
+        dqn, double = preset("dqn", name), preset("double", name)
+        dueling, both = preset("dueling", name), preset("double_dueling", name)
+        assert dqn.static_key(shape) == double.static_key(shape)
+        assert dqn.static_key() == double.static_key() and dueling.static_key() == both.static_key()
+        assert dueling.static_key(shape) == both.static_key(shape)
+        assert dqn.static_key(shape) != dueling.static_key(shape)
+        assert preset("tabular", name).static_key(shape) != dqn.static_key(shape)
+        hash(dqn.static_key(shape))
+
+
+def test_static_key_ignores_traced_fields_but_not_shapes():
+    base = preset("dqn", "default")
+    traced = base.replace(lr=0.1, discount=0.5, eps_start=0.5, eps_end=0.1, eps_decay_steps=7, tau=0.1, target_period=3)
+    assert traced.static_key((5, 5)) == base.static_key((5, 5))
+    assert base.replace(map="tutorial-4x4", max_steps=50).static_key((5, 5)) == base.static_key((5, 5))
+    assert base.static_key((4, 4)) != base.static_key((5, 5))
+    for change in (dict(buffer_size=5000), dict(batch_size=32), dict(hidden=(32,)), dict(loss="mse")):
+        assert base.replace(**change).static_key((5, 5)) != base.static_key((5, 5)), change
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [dict(lr=np.float32(1e-3)), dict(discount=np.float32(0.9)), dict(buffer_size=np.int64(5000))],
+    ids=["lr-float32", "discount-float32", "buffer_size-int64"],
+)
+def test_numpy_scalars_are_accepted_like_python_numbers(changes):
+    config = Config(**changes)
+    ((field, value),) = changes.items()
+    assert getattr(config, field) == value

@@ -1,0 +1,118 @@
+"""Learning on tiny maps with known answers (slow: whole training runs, 8-16 seeds each).
+
+- On the 1x4 corridor every algorithm's learned Q at the start is within 0.1 of Q*
+  (value iteration), for every action and every seed.
+- With the ``default`` preset, at least 90% of 16 seeds of each DQN algorithm end with a greedy
+  policy that walks the BFS-shortest path from the start, on ``tutorial-4x4`` and ``paper-5x5``.
+- No NaN or inf in any output (beyond the documented per-episode NaNs and the length ratio
+  of failed walks, checked to occur exactly where designed).
+"""
+
+import chex
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxplan
+from jaxplan import planning
+from jaxplan.agents.config import preset
+from jaxplan.env import make_params
+
+pytestmark = pytest.mark.slow
+
+DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
+PER_EPISODE = ("episode_return", "episode_length", "success_rate", "hazard_rate")
+FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fixed map
+CORRIDOR_SEEDS = 8
+GOAL_SEEDS = 16
+MIN_OPTIMAL_RATE = 0.9
+
+
+def _group(algorithm: str, map_name: str) -> str:
+    """Tests that share a compiled program (dqn/double, dueling/double_dueling) share a worker."""
+    kind = "tabular" if algorithm == "tabular" else ("dueling" if "dueling" in algorithm else "plain")
+    return f"learning-{map_name}-{kind}"
+
+
+def assert_outputs_finite(result):
+    """No NaN/inf anywhere but the designed places: per-episode means of rows with no finished
+    episode (NaN) and the length ratio of walks that never reach the goal (inf)."""
+    state = result.state
+    chex.assert_tree_all_finite((state.params, state.target_params, state.opt_state, result.q_table))
+    for name, value in result.metrics._asdict().items():
+        if name in FIXED_MAP_NAN:
+            assert np.all(np.isnan(value)), name
+        elif name not in PER_EPISODE:
+            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
+    no_episode = np.asarray(result.metrics.episodes) == 0
+    for name in PER_EPISODE:
+        value = np.asarray(getattr(result.metrics, name))
+        assert not np.any(np.isinf(value)), name
+        np.testing.assert_array_equal(np.isnan(value), no_episode, err_msg=name)
+    ratio, success = np.asarray(result.evaluation.length_ratio), np.asarray(result.evaluation.success)
+    assert np.all(np.isfinite(ratio[success])) and np.all(np.isinf(ratio[~success]))
+    for name, value in result.evaluation._asdict().items():
+        if name != "length_ratio":
+            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
+
+
+def _corridor_config(algorithm: str):
+    """A small, fast run on the corridor (the default preset, shortened)."""
+    if algorithm == "tabular":
+        return preset("tabular", "default", map="corridor-1x4", total_steps=8_001, eps_decay_steps=4_000)
+    return preset(
+        algorithm,
+        "default",
+        map="corridor-1x4",
+        total_steps=3_200,
+        learning_starts=200,
+        log_every=200,
+        buffer_size=2_000,
+        batch_size=32,
+        eps_decay_steps=1_000,
+    )
+
+
+@pytest.mark.parametrize(
+    "algorithm",
+    [pytest.param(a, marks=pytest.mark.xdist_group(_group(a, "corridor"))) for a in (*DQN_ALGORITHMS, "tabular")],
+)
+def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
+    config = _corridor_config(algorithm)
+    q_star = np.asarray(planning.value_iteration(make_params("corridor-1x4"), config.discount).q[0, 0])
+    # Bumping (up, down, left) stays at the start: 0.9 * 0.81; right: 0.9 * 0.9.
+    np.testing.assert_allclose(q_star, [0.729, 0.729, 0.729, 0.81], rtol=1e-5)
+    result = jaxplan.train(config, seeds=CORRIDOR_SEEDS)
+    assert_outputs_finite(result)
+    q_start = np.asarray(result.q_table[:, 0, 0, :])  # (seeds, 4)
+    error = np.abs(q_start - q_star)
+    print(f"corridor {algorithm}: max |Q - Q*| at the start per seed", " ".join(f"{e:.3f}" for e in error.max(-1)))
+    assert error.max() < 0.1, f"{algorithm}: max |Q - Q*| at the start per seed: {error.max(-1).round(3)}"
+    assert np.all(result.evaluation.optimal)
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "map_name"),
+    [
+        pytest.param(a, m, marks=pytest.mark.xdist_group(_group(a, m)), id=f"{m}-{a}")
+        for m in ("tutorial-4x4", "paper-5x5")
+        for a in DQN_ALGORITHMS
+    ],
+)
+def test_default_preset_finds_the_shortest_path_for_most_seeds(algorithm, map_name):
+    config = preset(algorithm, "default", map=map_name)
+    result = jaxplan.train(config, seeds=GOAL_SEEDS)
+    assert_outputs_finite(result)
+    optimal = np.asarray(result.evaluation.optimal)
+    rate = optimal.mean()
+    reached = int(np.asarray(result.evaluation.success).sum())
+    print(f"{map_name} {algorithm}: {int(optimal.sum())}/{GOAL_SEEDS} optimal, {reached}/{GOAL_SEEDS} reach the goal")
+    assert rate >= MIN_OPTIMAL_RATE, (
+        f"{algorithm} on {map_name}: {int(optimal.sum())}/{GOAL_SEEDS} seeds walk the BFS-shortest path"
+        f" (lengths {np.asarray(result.evaluation.length).tolist()})"
+    )
+    # A shortest walk is never a hazard walk, and the learned values are sane at the start.
+    assert not np.any(np.asarray(result.evaluation.hit_hazard)[optimal])
+    v_start = float(planning.value_iteration(make_params(map_name), config.discount).v[0, 0])
+    q_start = np.asarray(result.q_table[:, 0, 0, :]).max(-1)
+    assert np.median(np.abs(q_start - v_start)) < 0.2, (q_start.round(3), v_start)
