@@ -421,7 +421,7 @@ def make_train(config: Config):
 _COMPILED: dict[tuple, Any] = {}
 
 
-def _compiled(config: Config, n_devices: int):
+def compiled_train(config: Config, n_devices: int = 1):
     """The jitted, vmapped (and, with several devices, seed-sharded) train, cached by the
     config's static key: configs that differ only in traced fields share one program."""
     cache_key = (config.static_key(), n_devices)
@@ -431,17 +431,22 @@ def _compiled(config: Config, n_devices: int):
 
 
 def _build(config: Config, n_devices: int):
-    trainer = Trainer(config)
-    batched = jax.vmap(trainer.train)
+    return shard_seeds(jax.vmap(Trainer(config).train), n_devices, num_args=3)
+
+
+def shard_seeds(batched_fn, n_devices: int, num_args: int):
+    """``jax.jit`` of a function whose ``num_args`` arguments and outputs all lead with the seed
+    axis; with ``n_devices > 1``, that axis is sharded over the local devices (``jax.shard_map``
+    on a ``seeds`` mesh axis; the seed count must divide evenly)."""
     if n_devices == 1:
-        return jax.jit(batched)
+        return jax.jit(batched_fn)
     from jax.sharding import Mesh, PartitionSpec
 
     mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("seeds",))
     spec = PartitionSpec("seeds")
     # Seeds are independent: no collectives, so the varying-axis check adds nothing (and its
     # loop-carry typing rejects the oracle's while loops over per-seed maps).
-    sharded = jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)
+    sharded = jax.shard_map(batched_fn, mesh=mesh, in_specs=(spec,) * num_args, out_specs=spec, check_vma=False)
     return jax.jit(sharded)
 
 
@@ -506,7 +511,7 @@ def train(
             return jnp.concatenate([x, jnp.repeat(x[:1], padded - seeds, axis=0)])
 
         keys, hparams, env_params = pad(keys), jax.tree.map(pad, hparams), jax.tree.map(pad, env_params)
-    fn = _compiled(config, n_devices)
+    fn = compiled_train(config, n_devices)
     result = fn(keys, hparams, env_params)
     if padded != seeds:
         result = jax.tree.map(lambda x: x[:seeds], result)
