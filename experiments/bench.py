@@ -63,6 +63,7 @@ def run_one(kind: str, preset_name: str, map_name: str, seeds: int, steps: int, 
     total = config.total_steps
 
     if kind == "loop":  # the tutorials' way: jitted pieces driven by Python, one step at a time
+
         def act_one(state):  # one env step with its own key, as a per-step loop would do it
             key, key_step = jax.random.split(state.key)
             return trainer._act(state.replace(key=key), key_step)
