@@ -247,12 +247,12 @@ class Trainer:
         direction, opt_state = self.tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, jax.tree.map(lambda d: -hp.lr * d, direction))
         learn_steps = state.learn_steps + 1
-        target_params = optax.periodic_update(
-            optax.incremental_update(params, state.target_params, hp.tau),
-            state.target_params,
-            learn_steps,
-            hp.target_period,
-        )
+        # Every target_period learn steps, move the target toward the online net by tau (optax's
+        # Polyak step; tau = 1 is a hard copy). An explicit select rather than
+        # optax.periodic_update's lax.cond, whose predicate differs per vmapped seed.
+        due = learn_steps % hp.target_period == 0
+        blended = optax.incremental_update(params, state.target_params, hp.tau)
+        target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
         state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
         return state, loss
 
