@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference_env as ref
+import strategies
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -30,22 +31,11 @@ def rollout(policy, params, start=None, max_steps=None):
 
 
 SHAPES = ((1, 6), (3, 4), (5, 5))
-CELL_CHOICES = (ref.EMPTY, ref.EMPTY, ref.EMPTY, ref.WALL, ref.WALL, ref.HAZARD)
 
 
-@st.composite
-def layouts(draw, shapes=SHAPES):
-    """(cells, start, goal): any layout with an empty start and one goal (reachable or not)."""
-    h, w = draw(st.sampled_from(shapes))
-    codes = draw(st.lists(st.sampled_from(CELL_CHOICES), min_size=h * w, max_size=h * w))
-    start = draw(st.integers(0, h * w - 1))
-    goal = draw(st.integers(0, h * w - 2))
-    goal += goal >= start
-    cells = np.array(codes, np.int8).reshape(h, w)
-    start, goal = divmod(start, w), divmod(goal, w)
-    cells[start] = ref.EMPTY
-    cells[goal] = ref.GOAL
-    return cells, start, goal
+def layouts(shapes=SHAPES):
+    """Random layouts of this module's shapes (see ``strategies.layouts``)."""
+    return strategies.layouts(shapes)
 
 
 def check_path(cells, positions, length, start, goal):
