@@ -5,7 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.agents.networks import QNetwork, QTable, make_network
+from jaxplan.agents.networks import (
+    QNetwork,
+    QTable,
+    ValueIterationNetwork,
+    make_network,
+    neighbourhoods,
+    vin_iterations,
+)
 
 KEY = jax.random.key(0)
 
@@ -121,3 +128,96 @@ def test_default_init_is_lecun_with_zero_biases():
         np.testing.assert_array_equal(layer["bias"], 0.0)
     # lecun normal: std = 1 / sqrt(fan_in) = 1/8 for the 64x64 layer.
     assert np.asarray(params["Dense_1"]["kernel"]).std() == pytest.approx(1 / 8, rel=0.1)
+
+
+# --------------------------------------------------------------------------- value iteration network
+
+
+def _np_neighbourhoods(x):
+    """(H, W, C) -> (H, W, 9C) by loops: row-major 3x3 offsets, zeros outside the map."""
+    h, w, c = x.shape
+    out = np.zeros((h, w, 9 * c), np.float64)
+    for r in range(h):
+        for col in range(w):
+            for k, (dr, dc) in enumerate((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)):
+                rr, cc = r + dr, col + dc
+                if 0 <= rr < h and 0 <= cc < w:
+                    out[r, col, k * c : (k + 1) * c] = x[rr, cc]
+    return out
+
+
+def test_neighbourhoods_dense_is_a_same_convolution():
+    x = jax.random.normal(KEY, (2, 5, 6, 3))
+    kernel = jax.random.normal(jax.random.key(3), (3, 3, 3, 7))  # HWIO
+    want = jax.lax.conv_general_dilated(x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    got = neighbourhoods(x) @ kernel.reshape(27, 7)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(neighbourhoods(x)[1], _np_neighbourhoods(np.asarray(x[1])))
+
+
+def _np_vin(params, obs, iterations):
+    """The value iteration network's forward pass for one (H, W, 4) observation, in numpy loops."""
+    p = jax.tree.map(lambda a: np.asarray(a, np.float64), params["params"])
+
+    def dense(name, x):
+        return x @ p[name]["kernel"] + p[name]["bias"]
+
+    obs = np.asarray(obs, np.float64)
+    layout = np.concatenate([obs[..., :3], np.ones(obs.shape[:2] + (1,))], axis=-1)
+    r = dense("reward", np.maximum(dense("reward_hidden", _np_neighbourhoods(layout)), 0.0))
+    v = np.zeros_like(r)
+    for _ in range(iterations):
+        logits = p["transition_logits"]
+        soft = np.exp(logits - logits.max(0)) / np.exp(logits - logits.max(0)).sum(0)
+        gamma = 1.0 / (1.0 + np.exp(-p["transition_discount"]))
+        q = dense("transition_reward", _np_neighbourhoods(r)) + _np_neighbourhoods(v) @ (gamma * soft)
+        v = q.max(-1, keepdims=True)
+    features = np.concatenate([q, _np_neighbourhoods(np.concatenate([r, v], axis=-1))], axis=-1)
+    (row,), (col,) = np.nonzero(obs[..., 3])
+    y = features[row, col]
+    y = np.maximum(dense("Dense_0", y), 0.0)
+    return dense("q", y)
+
+
+def _grid_obs(key, n, shape=(5, 5)):
+    layout = jax.random.bernoulli(key, 0.3, (n, *shape, 3)).astype(jnp.float32)
+    agent = jax.nn.one_hot(jax.random.randint(jax.random.key(9), (n,), 0, shape[0] * shape[1]), shape[0] * shape[1])
+    return jnp.concatenate([layout, agent.reshape(n, *shape, 1)], axis=-1)
+
+
+def test_vin_matches_a_loop_reference_and_batches():
+    net = ValueIterationNetwork(hidden=(8,), iterations=3)
+    obs = _grid_obs(KEY, 4)
+    params = net.init(jax.random.key(5), obs[0])
+    q = net.apply(params, obs)
+    assert q.shape == (4, 4)
+    for i in range(4):
+        np.testing.assert_allclose(q[i], _np_vin(params, obs[i], 3), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(net.apply(params, obs[1]), q[1], rtol=1e-5, atol=1e-6)
+    assert net.apply(params, obs.reshape(2, 2, 5, 5, 4)).shape == (2, 2, 4)
+
+
+def test_vin_weights_are_shared_across_iterations_and_maps():
+    # The same parameters serve every iteration count and every map size.
+    net = ValueIterationNetwork(hidden=(8,), dueling=True)
+    small, large = _grid_obs(KEY, 3, (5, 5)), _grid_obs(KEY, 3, (8, 8))
+    params = net.init(jax.random.key(5), small[0])
+    sizes = jax.tree.map(jnp.shape, params)
+    assert sizes == jax.tree.map(jnp.shape, net.init(jax.random.key(5), large[0]))
+    assert make_network("vin", (8,), True, "default", obs_rank=3).apply(params, large).shape == (3, 4)
+    q, inter = _with_intermediates(net, params, large)
+    (advantage,) = inter["advantage"]["__call__"]
+    np.testing.assert_allclose(
+        q - q.mean(-1, keepdims=True), advantage - advantage.mean(-1, keepdims=True), rtol=1e-5, atol=1e-6
+    )
+    assert vin_iterations((8, 8)) == 20 and vin_iterations((5, 5)) == 14
+
+
+def test_vin_steps_are_a_contraction():
+    # However the parameters are drawn, more value-iteration steps converge instead of growing.
+    obs = _grid_obs(KEY, 4, (8, 8))
+    for seed in range(4):
+        params = ValueIterationNetwork(hidden=(8,), iterations=20).init(jax.random.key(seed), obs[0])
+        q = {k: ValueIterationNetwork(hidden=(8,), iterations=k).apply(params, obs) for k in (50, 100, 200)}
+        assert bool(jnp.all(jnp.isfinite(q[200])))
+        assert float(jnp.abs(q[200] - q[100]).max()) <= 0.5 * float(jnp.abs(q[100] - q[50]).max()) + 1e-5

@@ -30,7 +30,7 @@ from jaxplan.env.random_maps import distribution_problems, random_map_shape
 
 ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
 ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}
-NETWORKS = ("mlp", "cnn", "table")
+NETWORKS = ("mlp", "cnn", "vin", "table")
 LOSSES = ("mse", "huber")
 OPTIMIZERS = ("adam", "rmsprop", "sgd")
 INITS = ("default", "tutorial")
@@ -58,8 +58,8 @@ class Config:
     map: str = "paper-5x5"  # preset name, ASCII map, or "random-HxW" (a fresh random map per episode)
     obs_mode: str = "offset"  # offset | onehot | grid
     max_steps: int = 100  # env time limit (steps); truncates, never terminates
-    network: str = "mlp"  # mlp | cnn | table
-    hidden: tuple[int, ...] = (64, 64)  # hidden widths of the MLP (after the CNN torso for cnn)
+    network: str = "mlp"  # mlp | cnn | vin | table
+    hidden: tuple[int, ...] = (64, 64)  # dense widths (after the torso for cnn / vin)
     init: str = "default"  # default (lecun) | tutorial (N(0, 0.3) weights, 0.1 biases)
     loss: str = "huber"  # mse | huber
     optimizer: str = "adam"  # adam | rmsprop | sgd
@@ -188,8 +188,8 @@ class Config:
             )
         if self.network == "table" and self.algorithm != "tabular":
             p.append(f"network: 'table' is only for algorithm='tabular' (got {self.algorithm!r})")
-        if self.network == "cnn" and self.obs_mode != "grid":
-            p.append(f"network: 'cnn' needs obs_mode='grid' (got {self.obs_mode!r})")
+        if self.network in ("cnn", "vin") and self.obs_mode != "grid":
+            p.append(f"network: {self.network!r} needs obs_mode='grid' (got {self.obs_mode!r})")
         if self.random_maps:
             p.extend(distribution_problems(self.map, self.wall_density, self.hazard_density))
             p.extend(settings_problems(self.max_steps, self.obs_mode))

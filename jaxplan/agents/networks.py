@@ -1,5 +1,6 @@
-"""Q-networks: an MLP for vector observations, a small CNN for ``"grid"`` images, a Q table,
-each with an optional dueling head ``Q = V + (A - mean_a A)`` (Wang et al., 2016)."""
+"""Q-networks: an MLP for vector observations, a small CNN and a value iteration network for
+``"grid"`` images, a Q table, each with an optional dueling head ``Q = V + (A - mean_a A)``
+(Wang et al., 2016)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 NUM_ACTIONS = 4
+VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 
 
 def _initializers(init: str):
@@ -52,6 +54,85 @@ class QNetwork(nn.Module):
         return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
 
 
+def neighbourhoods(x: chex.Array) -> chex.Array:
+    """(N, H, W, C) -> (N, H, W, 9C): each cell's 3x3 neighbourhood (row-major, zero outside).
+
+    A 3x3 SAME convolution is ``Dense(neighbourhoods(x))``: a matmul whose gradient is a pad and
+    slices, which XLA:CPU runs far faster inside a scan than a convolution's gradient.
+    """
+    h, w = x.shape[1:3]
+    p = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    return jnp.concatenate([p[:, i : i + h, j : j + w] for i in range(3) for j in range(3)], axis=-1)
+
+
+def vin_iterations(shape: tuple[int, int]) -> int:
+    """Value-iteration steps for an (H, W) map: ``H + W + 4`` (the value has to reach the agent
+    from the goal; on 8x8 maps with 20% walls 99.9% of BFS paths are shorter than 20)."""
+    return shape[0] + shape[1] + 4
+
+
+class ValueIterationNetwork(nn.Module):
+    """obs (..., H, W, 4) ``"grid"`` channels (wall, hazard, goal, agent) -> Q (..., 4).
+
+    A value iteration network (Tamar et al., 2016): a reward map ``r`` (H, W, 1) from each cell's
+    3x3 neighbourhood of (wall, hazard, goal, inside-the-map); ``iterations`` steps of
+    ``q_c = Dense_c(neighbourhoods(r)) + gamma_c * sum_k w_kc v(neighbour k)`` (H, W,
+    ``VIN_CHANNELS``; ``w_.c`` a softmax over the 9 neighbours, ``gamma_c`` in (0, 1): a
+    contraction), ``v = max_c q``, one set of weights for every step; then the agent's cell is
+    read out: its ``q`` and its neighbourhood of ``[r, v]``, through ``hidden`` dense layers, to
+    the Q head. Translation-equivariant up to the readout, so what it learns on one map is the
+    same rule on every map (and the same parameters serve every map size).
+    """
+
+    hidden: Sequence[int] = (64,)
+    dueling: bool = False
+    iterations: int | None = None  # None: ``vin_iterations`` of the map
+    channels: int = VIN_CHANNELS
+    init_scheme: str = "default"
+    num_actions: int = NUM_ACTIONS
+
+    @nn.compact
+    def __call__(self, obs: chex.Array) -> chex.Array:
+        kernel_init, bias_init = _initializers(self.init_scheme)
+        batch_shape, (h, w, _) = obs.shape[:-3], obs.shape[-3:]
+        x = obs.reshape((-1, h, w, obs.shape[-1]))
+        inside = jnp.ones((*x.shape[:-1], 1), x.dtype)
+        layout = jnp.concatenate([x[..., :3], inside], axis=-1)  # (N, H, W, 4)
+        r = nn.relu(
+            nn.Dense(16, kernel_init=kernel_init, bias_init=bias_init, name="reward_hidden")(neighbourhoods(layout))
+        )
+        r = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="reward")(r)  # (N, H, W, 1)
+        # The transition, q_c = from_r_c + gamma_c * sum_k softmax_k(logits[:, c]) * v(offset k):
+        # per channel a discounted average of the neighbours' values (gamma_c = sigmoid in (0, 1)),
+        # so each step is a contraction and V stays bounded however many steps run (an
+        # unconstrained kernel amplifies V on some initialisations and those seeds never learn).
+        # The reward half is the same at every step, so it is applied once.
+        from_r = nn.Dense(self.channels, kernel_init=kernel_init, bias_init=bias_init, name="transition_reward")(
+            neighbourhoods(r)
+        )  # (N, H, W, channels)
+        logits = self.param("transition_logits", nn.initializers.normal(1.0), (9, self.channels))
+        discount = nn.sigmoid(self.param("transition_discount", nn.initializers.constant(2.0), (self.channels,)))
+        weights = discount * nn.softmax(logits, axis=0)  # (9, channels), each column sums to gamma_c
+
+        def transition(v):  # (N, H, W, 1) -> q (N, H, W, channels)
+            return from_r + neighbourhoods(v) @ weights
+
+        q = from_r  # v = 0 at the first step
+        for _ in range((self.iterations or vin_iterations((h, w))) - 1):
+            q = transition(jnp.max(q, axis=-1, keepdims=True))
+        v = jnp.max(q, axis=-1, keepdims=True)
+        features = jnp.concatenate([q, neighbourhoods(jnp.concatenate([r, v], axis=-1))], axis=-1)
+        agent = x[..., 3:4]  # one-hot (N, H, W, 1)
+        y = jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+        for width in self.hidden:
+            y = nn.relu(nn.Dense(width, kernel_init=kernel_init, bias_init=bias_init)(y))
+        if not self.dueling:
+            return nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="q")(y)
+        value = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="value")(y)
+        advantage = nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="advantage")(y)
+        return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+
+
 class QTable(nn.Module):
     """A Q table read by a one-hot observation: obs (..., S) -> obs @ table (..., 4), zeros at init."""
 
@@ -64,7 +145,9 @@ class QTable(nn.Module):
 
 
 def make_network(network: str, hidden: Sequence[int], dueling: bool, init: str, obs_rank: int = 1) -> nn.Module:
-    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"`` or ``"table"``)."""
+    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"`` or ``"table"``)."""
     if network == "table":
         return QTable()
+    if network == "vin":
+        return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init)
     return QNetwork(hidden=tuple(hidden), dueling=dueling, conv=network == "cnn", init_scheme=init, obs_rank=obs_rank)
