@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format compare sweep bench clean
+.PHONY: venv test test-fast lint format compare sweep bench generalize clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,9 @@ sweep: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) experiments/bench.py $(ARGS)
+
+generalize: $(STAMP)  ## one agent on random maps, scored on held-out maps
+	$(PY) experiments/generalize.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

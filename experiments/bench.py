@@ -21,10 +21,14 @@ import tempfile
 import time
 from pathlib import Path
 
+THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 WORKLOADS = (
     # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core)
+    # [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     *[(f"paper-5x5/paper/{n}/2dev", "train", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
+    ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
+    *[(f"paper-5x5/paper/256/{impl}", "train", "paper", "paper-5x5", 256, 1, impl) for impl in ("rbg", "unsafe_rbg")],
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
     *[(f"env-only/{n}", "env", "paper", "paper-5x5", n, 1) for n in (1, 64, 256, 1024)],
@@ -41,12 +45,16 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_one(kind: str, preset_name: str, map_name: str, seeds: int, steps: int, repeats: int, devices: int) -> dict:
+def run_one(
+    kind: str, preset_name: str, map_name: str, seeds: int, steps: int, repeats: int, devices: int, prng: str = THREEFRY
+) -> dict:
     """Time one workload in this process (called in a subprocess)."""
     from jaxplan.runtime import use_cpu_devices
 
     use_cpu_devices(devices)  # before any JAX work
     import jax
+
+    jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     from jaxplan.agents import preset
     from jaxplan.env import GridWorld
@@ -142,14 +150,14 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats; the median is reported")
     parser.add_argument("--out", default="results/bench", help="folder for bench.json")
     parser.add_argument("--only", nargs="*", default=None, help="workload name prefixes to run")
-    parser.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0:
         parser.error("--steps and --repeats must be positive")
 
     if args.worker:  # inside the subprocess
-        kind, preset_name, map_name, seeds, devices = args.worker
-        out = run_one(kind, preset_name, map_name, int(seeds), args.steps, args.repeats, int(devices))
+        kind, preset_name, map_name, seeds, devices, prng = args.worker
+        out = run_one(kind, preset_name, map_name, int(seeds), args.steps, args.repeats, int(devices), prng)
         out["peak_rss_mb"] = _peak_rss_mb()
         print(json.dumps(out))
         return 0
@@ -158,15 +166,16 @@ def main(argv=None) -> int:
     if not chosen:
         parser.error(f"--only {args.only} matches no workload; names: {', '.join(w[0] for w in WORKLOADS)}")
     rows = []
-    for name, kind, preset_name, map_name, seeds, devices in chosen:
+    for name, kind, preset_name, map_name, seeds, devices, *rest in chosen:
+        prng = rest[0] if rest else THREEFRY
         cmd = [sys.executable, __file__, "--steps", str(args.steps), "--repeats", str(args.repeats)]
-        cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices)]
+        cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices), prng]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             print(f"{name}: failed\n{proc.stderr[-2000:]}", file=sys.stderr)
             return 1
         row = json.loads(proc.stdout.strip().splitlines()[-1])
-        row.update(name=name, kind=kind, seeds=seeds, devices=devices)
+        row.update(name=name, kind=kind, seeds=seeds, devices=devices, prng=prng)
         row["steps_per_s"] = row["env_steps"] / row["run_s"]
         row["updates_per_s"] = row["updates"] / row["run_s"]
         rows.append(row)
@@ -176,7 +185,7 @@ def main(argv=None) -> int:
     env_ceiling = {(r["seeds"], r["devices"]): r["steps_per_s"] for r in rows if r["kind"] == "env"}
     for r in rows:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base else None
-        ceiling = env_ceiling.get((r["seeds"], r["devices"]))
+        ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and r["kind"] == "train" else None
     buf = {r["kind"]: r for r in rows if r["kind"].startswith("buffer")}
     buffer_check = None

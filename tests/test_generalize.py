@@ -1,0 +1,311 @@
+"""jaxplan.generalize: the training map stream, the held-out maps, learning that transfers to them,
+and experiments/generalize.py end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan import generalize as G
+from jaxplan import planning
+from jaxplan.env import make_params
+from jaxplan.env.maps import parse
+from jaxplan.trainer import Trainer, train
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "experiments" / "generalize.py"
+SHAPE = (5, 5)
+SETTINGS = G.Settings(steps=6_000, rows=5)  # rows of 1000 steps: a pool of 250 maps per row
+
+
+def _reserved_numpy(shape, start, goal, buckets=10):
+    """The held-out pair rule recomputed in plain numpy (not through jaxplan)."""
+    h, w = shape
+    pair = (np.asarray(start)[:, 0] * w + np.asarray(start)[:, 1]) * (h * w) + (
+        np.asarray(goal)[:, 0] * w + np.asarray(goal)[:, 1]
+    )
+    mixed = (pair.astype(np.uint64) * np.uint64(2654435761)) % np.uint64(2**32)
+    return (mixed >> np.uint64(16)) % np.uint64(buckets) == 0
+
+
+def _keys(cells, start, goal):
+    cells, start, goal = np.asarray(cells, np.int8), np.asarray(start, np.int32), np.asarray(goal, np.int32)
+    return [cells[i].tobytes() + start[i].tobytes() + goal[i].tobytes() for i in range(len(cells))]
+
+
+# --------------------------------------------------------------------------- the map stream
+
+
+def test_training_stream_is_reachable_and_varied():
+    """Episodes of the trainer's own random-map env (pooled maps, refilled every metrics row as
+    the trainer does), driven by random actions: every episode's map is reachable, from the
+    training split, and (almost) every episode gets a map no other episode had."""
+    cfg = G.training_config("dqn", SHAPE, SETTINGS)
+    env = Trainer(cfg).env
+    dist = G.training_distribution(cfg)
+    assert env.split == "train" and env.pool_size == cfg.log_every // 4
+
+    @jax.jit
+    def row(state, key):
+        key_pool, key_steps = jax.random.split(key)
+        state = env.refill(key_pool, state, dist)
+
+        def body(state, k):
+            k_act, k_env = jax.random.split(k)
+            action = jax.random.randint(k_act, (), 0, 4)
+            _, new, _, terminated, truncated, _ = env.step(k_env, state, action, dist)
+            layout = state.layout
+            return new, (terminated | truncated, layout.cells, layout.start, layout.goal)
+
+        return jax.lax.scan(body, state, jax.random.split(key_steps, cfg.log_every))
+
+    _, state = env.reset(jax.random.key(0), dist)
+    parts = []
+    for k in jax.random.split(jax.random.key(1), 3):
+        state, out = row(state, k)
+        parts.append(jax.device_get(out))
+    done, cells, start, goal = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    first = np.concatenate([[True], done[:-1]])  # the steps where an episode begins
+    cells, start, goal = cells[first], start[first], goal[first]
+    episodes = int(first.sum())
+    assert episodes >= 150
+    keys = _keys(cells, start, goal)
+    distinct = len(set(keys))
+    assert distinct >= 0.97 * episodes, (distinct, episodes)
+    assert all(a != b for a, b in zip(keys, keys[1:], strict=False))  # a new map at every reset
+    maps = jax.vmap(lambda c, s, g: make_params_like(c, s, g))(cells, start, goal)
+    dist_to_goal = np.asarray(jax.vmap(lambda m: planning.bfs_distances(m)[m.start[0], m.start[1]])(maps))
+    assert (dist_to_goal >= 1).all()  # every map is solvable
+    assert not _reserved_numpy(SHAPE, start, goal).any()  # never a held-out (start, goal) pair
+    assert len({s.tobytes() + g.tobytes() for s, g in zip(start, goal, strict=True)}) > 100  # varied pairs
+    walls = (cells == 1).mean()
+    assert 0.1 < walls < 0.25  # about the configured density (start, goal and carving clear some)
+
+
+def make_params_like(cells, start, goal):
+    from jaxplan.env.types import make_env_params
+
+    return make_env_params(cells, start, goal)
+
+
+# --------------------------------------------------------------------------- the held-out maps
+
+
+@pytest.mark.parametrize("shape", [(5, 5), (8, 8)])
+def test_heldout_maps_never_appear_in_training(shape):
+    """The held-out set is seeded; its maps use only reserved (start, goal) pairs, training maps
+    (the trainer's own generator) never do, and none of 20,000 training maps is a held-out map."""
+    ts = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
+    again = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
+    other = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS, seed=G.TEST_SEED + 1)
+    for a in ("cells", "start", "goal", "bfs"):
+        np.testing.assert_array_equal(getattr(ts, a), getattr(again, a))
+    assert not np.array_equal(ts.cells, other.cells)
+    assert len(set(_keys(ts.cells, ts.start, ts.goal))) >= 990
+    assert (ts.bfs >= 1).all()
+
+    cfg = G.training_config("dqn", shape, G.Settings(sizes=(shape,), steps=6_000, rows=5))
+    train_maps = G.draw_training_maps(cfg, 20_000, seed=3)
+    tr_cells, tr_start, tr_goal = (np.asarray(x) for x in (train_maps.cells, train_maps.start, train_maps.goal))
+    assert _reserved_numpy(shape, ts.start, ts.goal).all()
+    assert not _reserved_numpy(shape, tr_start, tr_goal).any()
+    test_keys = set(_keys(ts.cells, ts.start, ts.goal))
+    assert not any(k in test_keys for k in _keys(tr_cells, tr_start, tr_goal))
+    # Same distribution otherwise: wall shares agree.
+    assert abs((ts.cells == 1).mean() - (tr_cells == 1).mean()) < 0.02
+
+    leak = G.leak_check(cfg, ts.cells, ts.start, ts.goal, n_train=5_000)
+    assert leak["coinciding_maps"] == 0
+    assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
+
+
+def test_test_set_files_round_trip(tmp_path):
+    ts = G.build_test_set((4, 6), 40, 0.25, 0.05)
+    npz, txt = G.save_test_set(tmp_path, ts)
+    back = G.load_test_set(npz)
+    assert back.shape == (4, 6) and back.seed == G.TEST_SEED and back.walls == 0.25
+    for a in ("cells", "start", "goal", "bfs"):
+        np.testing.assert_array_equal(getattr(back, a), getattr(ts, a))
+    blocks = txt.read_text().strip().split("\n\n")[1:]  # after the header
+    assert len(blocks) == 40
+    for i, block in enumerate(blocks):
+        grid = parse("\n".join(line for line in block.splitlines() if not line.startswith(";")))
+        np.testing.assert_array_equal(grid.cells, ts.cells[i])
+        assert grid.start == tuple(ts.start[i]) and grid.goal == tuple(ts.goal[i])
+    bfs = np.asarray(jax.vmap(lambda m: planning.bfs_distances(m)[m.start[0], m.start[1]])(back.params()))
+    np.testing.assert_array_equal(bfs, ts.bfs)
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+def test_rates_and_difficulty_buckets():
+    bfs = np.array([1, 2, 3, 4, 8, 8])
+    success = np.array([[1, 1, 1, 0, 1, 0], [1, 0, 0, 0, 0, 0]], bool)
+    hazard = np.array([[0, 0, 0, 1, 0, 0], [0, 1, 0, 0, 0, 0]], bool)
+    length = np.array([[1, 2, 5, 36, 8, 36], [3, 1, 36, 36, 36, 36]])
+    r = G.per_seed_rates(success, hazard, length, bfs)
+    np.testing.assert_allclose(r["success"], [4 / 6, 1 / 6])
+    np.testing.assert_allclose(r["hazard"], [1 / 6, 1 / 6])
+    np.testing.assert_allclose(r["optimal"], [3 / 6, 0.0])
+    np.testing.assert_allclose(r["length_ratio"], [(1 + 1 + 5 / 3 + 1) / 4, 3.0])
+    s = G.summarize(success, hazard, length, bfs)
+    assert s["success"]["value"] == pytest.approx(5 / 12)
+    assert s["success"]["lo"] <= s["success"]["value"] <= s["success"]["hi"]
+    got = {b["bucket"]: (b["maps"], b["success"]["value"]) for b in s["buckets"]}
+    assert got == {"1-2": (2, pytest.approx(0.75)), "3-4": (2, pytest.approx(0.25)), "7-9": (2, pytest.approx(0.25))}
+
+
+def test_rates_with_per_seed_maps():
+    """Seeds scored on their own maps: (S, M) BFS lengths; each seed's rate is over its own M maps."""
+    success = np.array([[1, 1, 0, 0], [1, 1, 1, 1]], bool)
+    bfs = np.array([[1, 2, 3, 4], [2, 2, 2, 2]])
+    length = np.array([[1, 4, 16, 16], [2, 2, 2, 3]])
+    r = G.per_seed_rates(success, np.zeros_like(success), length, bfs)
+    np.testing.assert_allclose(r["success"], [0.5, 1.0])
+    np.testing.assert_allclose(r["optimal"], [0.25, 0.75])
+    np.testing.assert_allclose(r["length_ratio"], [1.5, (1 + 1 + 1 + 1.5) / 4])
+
+
+def test_chunked_evaluation_matches_the_trainer(monkeypatch):
+    """``evaluate_params`` scores maps in fixed-size chunks (padding the last): same results as
+    ``Trainer.evaluate_maps`` on all maps at once, per seed."""
+    monkeypatch.setattr(G, "EVAL_CHUNK", 64)
+    settings = G.Settings(steps=6_000, rows=5, network="mlp", hidden=(16,))
+    cfg = G.training_config("dqn", SHAPE, settings)
+    trainer = Trainer(cfg)
+    ts = G.build_test_set(SHAPE, 150, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
+    maps = ts.params()
+    obs = jnp.zeros(trainer.obs_shape)
+    params = jax.vmap(lambda k: trainer.network.init(k, obs))(jax.random.split(jax.random.key(0), 2))
+    got = G.evaluate_params(cfg, params, maps, gallery=[3, 7])
+    want, q = jax.vmap(lambda p: trainer.evaluate_maps(p, maps))(params)
+    np.testing.assert_array_equal(got["success"], np.asarray(want.success))
+    np.testing.assert_array_equal(got["hazard"], np.asarray(want.hit_hazard))
+    np.testing.assert_array_equal(got["length"], np.asarray(want.length))
+    assert len(got["paths"]) == 2 and len(got["paths"][0]) == 2
+    for s in range(2):
+        for g, m in enumerate([3, 7]):
+            walk = planning.greedy_rollout(q[s, m], jax.tree.map(lambda x, m=m: x[m], maps))
+            assert got["paths"][s][g] == np.asarray(walk.path[: int(walk.length) + 1]).tolist()
+
+
+def test_random_walks_on_a_corridor():
+    one = make_params("corridor-1x4", max_steps=100)
+    maps = jax.tree.map(lambda x: jnp.broadcast_to(x, (3, *jnp.shape(x))), one)
+    long = G.random_walks(maps, 16, 200)
+    assert long["success"].mean() > 0.99 and not long["hazard"].any()
+    assert (long["length"][long["success"]] >= 3).all()
+    short = G.random_walks(maps, 16, 2)  # the goal is 3 moves away
+    assert not short["success"].any() and (short["length"] == 2).all()
+
+
+# --------------------------------------------------------------------------- learning
+
+
+@pytest.mark.slow
+def test_short_training_on_random_maps_beats_a_random_policy():
+    """A short run (2 seeds) on 5x5 random maps plans on held-out maps clearly better than a
+    uniform random policy given the env's full time limit (4x the greedy walk's H*W moves)."""
+    settings = G.Settings(seeds=2, steps=SHORT_STEPS, rows=4)
+    cfg = G.training_config("dqn", SHAPE, settings)
+    result = train(cfg, seeds=2, seed=0, env_params=G.training_distribution(cfg))
+    ts = G.build_test_set(SHAPE, 300, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
+    ev = G.evaluate_params(cfg, result.state.params, ts.params())
+    agent = ev["success"].mean(axis=1)  # per seed
+    walk = G.random_walks(ts.params(), 8, G.max_steps_for(SHAPE))["success"].mean()
+    assert agent.min() > walk + SHORT_MARGIN, (agent, walk)
+    ok = ev["success"]
+    assert (ev["length"][ok] / ts.bfs[np.nonzero(ok)[1]]).mean() < 1.2  # near-shortest when it arrives
+
+
+SHORT_STEPS = 61_000
+SHORT_MARGIN = 0.10
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--sizes", "5by5"],
+        ["--sizes", "0x5"],
+        ["--sizes", "5x5,5x5"],
+        ["--algorithms", "dqn,foo"],
+        ["--algorithms", "tabular"],
+        ["--seeds", "0"],
+        ["--steps", "many"],
+        ["--walls", "1.5"],
+        ["--walls", "0.6", "--hazards", "0.5"],
+        ["--hidden", "a,b"],
+        ["--network", "transformer"],
+        ["--bogus"],
+    ],
+)
+def test_bad_flags_are_one_line_errors(argv, capsys):
+    assert G.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("generalize.py: error:") and "\n" not in err, err
+
+
+def test_out_must_be_a_folder(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert G.main(["--out", str(f)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_settings_defaults_and_quick():
+    s = G.parse_args([])
+    assert s.algorithms == G.ALGORITHMS and s.sizes == ((5, 5), (8, 8)) and s.test_maps == 1000
+    q = G.parse_args(["--quick", "--algorithms", "improved"])
+    assert q.algorithms == ("double_dueling",) and q.sizes == ((5, 5),) and q.seeds == 2
+    cfg = G.training_config("dueling", (8, 8), s)
+    assert cfg.map == "random-8x8" and cfg.obs_mode == "grid" and cfg.dueling
+    assert abs(cfg.total_steps - G.default_steps((8, 8))) <= cfg.log_every / 2 and abs(cfg.num_rows - G.ROWS) <= 4
+    assert cfg.eps_decay_steps == cfg.total_steps  # epsilon anneals over the whole run
+
+
+def _run(*args, timeout=900):
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
+
+
+@pytest.mark.slow
+def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
+    out = tmp_path / "gen"
+    cache = request.config.cache.mkdir("jaxplan-xla")
+    args = ("--quick", "--out", str(out), "--cache-dir", str(cache))
+    proc = _run(*args)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    names = {p.name for p in out.iterdir()}
+    assert {"results.json", "summary.md", "curves.png", "difficulty.png", "heldout.png", "gallery.png"} <= names
+    assert {p.name for p in (out / "test_maps").iterdir()} == {"5x5.npz", "5x5.txt"}
+    cells = sorted((out / "cells").glob("*.json"))
+    assert len(cells) == 2 * len(G.ALGORITHMS)  # four random-map runs, four fixed-map baselines
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]
+    doc = json.loads((out / "results.json").read_text())
+    e = doc["sizes"]["5x5"]
+    assert set(e["algorithms"]) == set(G.ALGORITHMS)
+    assert set(e["baselines"]["paper_fixed_map"]) == set(G.ALGORITHMS)
+    assert e["leak_check"]["coinciding_maps"] == 0 and e["test_set"]["maps"] == 100
+    for a in e["algorithms"].values():
+        assert len(a["curves"]["greedy_success"]) == 2 and 0.0 <= a["success"]["value"] <= 1.0
+        assert [b["maps"] for b in a["buckets"]] and sum(b["maps"] for b in a["buckets"]) == 100
+    assert doc["target"]["reached"] is None  # 8x8 not run in --quick
+    summary = (out / "summary.md").read_text()
+    assert "**Target**" in summary and "What limited it" in summary
+    assert "generalize: [" in proc.stderr  # the progress lines
+    # Resume: every cell is loaded, nothing trains again.
+    again = _run(*args)
+    assert again.returncode == 0, again.stderr[-3000:]
+    doc2 = json.loads((out / "results.json").read_text())
+    assert doc2["timing"]["trained_cells"] == 0 and doc2["timing"]["skipped_cells"] == 8
+    assert doc2["sizes"]["5x5"]["algorithms"]["dqn"]["success"] == e["algorithms"]["dqn"]["success"]
