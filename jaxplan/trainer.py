@@ -491,8 +491,9 @@ def train(
     ``hparams`` / ``env_params`` may be single (broadcast to every seed) or batched with a
     leading axis of size ``seeds``. With several visible devices the seed axis is sharded
     across them (``jax.shard_map`` on a ``seeds`` mesh axis); a seed count that does not
-    divide evenly is padded with extra seeds whose results are dropped. Returns a
-    ``TrainResult`` whose fields have a leading seed axis.
+    divide evenly is padded with extra seeds whose results are dropped (those results then
+    come back on the first local device). Returns a ``TrainResult`` whose fields have a
+    leading seed axis.
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
         raise ValueError(f"seeds: {seeds!r}; rule: a positive number of seeds")
@@ -514,6 +515,10 @@ def train(
     fn = compiled_train(config, n_devices)
     result = fn(keys, hparams, env_params)
     if padded != seeds:
+        # Slicing a sharded array compiles a gather with collectives across the devices (on a
+        # loaded CPU host their rendezvous can time out); copy the shards to one device (a
+        # transfer, no program) and drop the padding there.
+        result = jax.device_put(result, jax.local_devices()[0])
         result = jax.tree.map(lambda x: x[:seeds], result)
     return result
 
