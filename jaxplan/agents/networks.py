@@ -21,6 +21,20 @@ def _initializers(init: str):
     return nn.initializers.lecun_normal(), nn.initializers.zeros
 
 
+def _q_head(x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str) -> chex.Array:
+    """features (..., F) -> Q (..., num_actions): ReLU ``hidden`` dense layers, then a plain Q
+    layer ("q") or the dueling head ("value", "advantage"). Called from a module's compact
+    ``__call__``, so the layers are that module's submodules (Dense_0, ..., q)."""
+    kernel_init, bias_init = _initializers(init)
+    for width in hidden:
+        x = nn.relu(nn.Dense(width, kernel_init=kernel_init, bias_init=bias_init)(x))
+    if not dueling:
+        return nn.Dense(num_actions, kernel_init=kernel_init, bias_init=bias_init, name="q")(x)
+    value = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="value")(x)
+    advantage = nn.Dense(num_actions, kernel_init=kernel_init, bias_init=bias_init, name="advantage")(x)
+    return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+
+
 class QNetwork(nn.Module):
     """obs (..., *obs_shape) -> Q (..., 4), ``obs_rank = len(obs_shape)``.
 
@@ -45,13 +59,7 @@ class QNetwork(nn.Module):
             for features in (16, 32):
                 x = nn.relu(nn.Conv(features, (3, 3), padding="SAME", kernel_init=kernel_init, bias_init=bias_init)(x))
         x = x.reshape((*batch_shape, -1))
-        for width in self.hidden:
-            x = nn.relu(nn.Dense(width, kernel_init=kernel_init, bias_init=bias_init)(x))
-        if not self.dueling:
-            return nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="q")(x)
-        value = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="value")(x)
-        advantage = nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="advantage")(x)
-        return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+        return _q_head(x, self.hidden, self.dueling, self.num_actions, self.init_scheme)
 
 
 def neighbourhoods(x: chex.Array) -> chex.Array:
@@ -124,13 +132,7 @@ class ValueIterationNetwork(nn.Module):
         features = jnp.concatenate([q, neighbourhoods(jnp.concatenate([r, v], axis=-1))], axis=-1)
         agent = x[..., 3:4]  # one-hot (N, H, W, 1)
         y = jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
-        for width in self.hidden:
-            y = nn.relu(nn.Dense(width, kernel_init=kernel_init, bias_init=bias_init)(y))
-        if not self.dueling:
-            return nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="q")(y)
-        value = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="value")(y)
-        advantage = nn.Dense(self.num_actions, kernel_init=kernel_init, bias_init=bias_init, name="advantage")(y)
-        return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+        return _q_head(y, self.hidden, self.dueling, self.num_actions, self.init_scheme)
 
 
 class QTable(nn.Module):
