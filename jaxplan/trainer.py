@@ -6,6 +6,7 @@ Shape of a run (``Config`` fields in brackets)::
     init:  network, optimizer, empty buffer, env reset, V* by value iteration
     prefill scan: [learning_starts] env steps, no learning
     rows scan [num_rows]:                       -> one ``Metrics`` row each
+        the row's randomness in one PRNG call (``CycleNoise``)
         updates scan [log_every / train_freq]:
             env steps scan [train_freq]; one gradient update; target update
 
@@ -28,9 +29,10 @@ from flax import struct
 from jaxplan import planning
 from jaxplan.agents.config import Config, HyperParams
 from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import make_network
-from jaxplan.agents.policy import epsilon_greedy, linear_epsilon
-from jaxplan.agents.replay import Replay, Transition, replay_add, replay_init, replay_sample
+from jaxplan.agents.networks import NUM_ACTIONS, make_network
+from jaxplan.agents.noise import uniform_index, unit_uniform
+from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
+from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
 from jaxplan.env import GridWorld, make_params, observation_shape, observe
 from jaxplan.env.random_maps import MapDistribution, RandomMapGridWorld, make_distribution
 from jaxplan.env.types import EnvParams, EnvState
@@ -73,6 +75,18 @@ class StepInfo(NamedTuple):
     ep_length: chex.Array  # () int32 length of the episode that ended (0 otherwise)
     success: chex.Array  # () bool, the goal was reached at this step
     hazard: chex.Array  # () bool, a hazard was hit at this step
+
+
+class CycleNoise(NamedTuple):
+    """The randomness of update cycles, drawn for a whole metrics row in one PRNG call.
+
+    On XLA:CPU every PRNG call is a loop of its own in the compiled program (see
+    ``jaxplan.agents.noise``): drawing per row instead of per step replaced ~10 calls per
+    update cycle by one per row. Leading axis (updates_per_row,) in a row.
+    """
+
+    act: chex.Array  # (train_freq, 2 + NUM_ACTIONS) float32 uniforms, one row per env step
+    slots: chex.Array  # (batch_size,) int32 replay slots of the cycle's update
 
 
 class Metrics(NamedTuple):
@@ -184,15 +198,17 @@ class Trainer:
         obs = jax.vmap(lambda p: observe(self.config.obs_mode, p, env_params))(pos)
         return self.network.apply(params, obs).reshape(h, w, -1)
 
-    def _act(self, state: TrainState, key: chex.PRNGKey) -> tuple[TrainState, StepInfo]:
-        """One epsilon-greedy env step with its own ``key``, stored in the buffer."""
+    def _act(self, state: TrainState, u: chex.Array) -> tuple[TrainState, StepInfo]:
+        """One epsilon-greedy env step from the uniforms ``u`` (2 + NUM_ACTIONS,), stored in the buffer."""
         hp, env_params = state.hparams, state.env_params
         eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
         q = self.network.apply(state.params, state.obs)
-        action = epsilon_greedy(key, q, eps)
+        action = epsilon_greedy_uniform(u, q, eps)
         # Neither env draws randomness in step (a fixed map resets to its start; random maps come
-        # from the pool refilled per row), so the actor's key can serve both.
-        obs, env_state, reward, terminated, truncated, info = self.env.step(key, state.env_state, action, env_params)
+        # from the pool refilled per row), so ``state.key`` is passed for the contract only.
+        obs, env_state, reward, terminated, truncated, info = self.env.step(
+            state.key, state.env_state, action, env_params
+        )
         buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
         done = terminated | truncated
         ep_return = state.ep_return + reward
@@ -233,16 +249,17 @@ class Trainer:
         )
         return td_loss(td, self.config.loss)
 
-    def _learn(self, state: TrainState, key: chex.PRNGKey | None = None) -> tuple[TrainState, chex.Array]:
-        """One gradient update on a uniform batch, then the (periodic, maybe soft) target update.
-
-        ``key`` draws the batch; without one, it is split from ``state.key``.
+    def _learn(self, state: TrainState, slots: chex.Array | None = None) -> tuple[TrainState, chex.Array]:
+        """One gradient update on the batch at replay ``slots`` (batch_size,), then the (periodic,
+        maybe soft) target update. Without ``slots``, a uniform batch is drawn with a key split
+        from ``state.key``.
         """
         hp = state.hparams
-        if key is None:
+        if slots is None:
             new_key, key = jax.random.split(state.key)
             state = state.replace(key=new_key)
-        batch = replay_sample(state.buffer, key, self.config.batch_size)
+            slots = sample_slots(key, state.buffer.size, (self.config.batch_size,))
+        batch = replay_gather(state.buffer, slots)
         loss, grads = jax.value_and_grad(self.loss)(state.params, state.target_params, batch, hp)
         direction, opt_state = self.tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, jax.tree.map(lambda d: -hp.lr * d, direction))
@@ -256,12 +273,26 @@ class Trainer:
         state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
         return state, loss
 
-    def _update_cycle(self, state: TrainState, _=None):
-        """``train_freq`` env steps, then one update (keys split once per cycle)."""
-        keys = jax.random.split(state.key, self.config.train_freq + 2)
-        state, steps = jax.lax.scan(self._act, state.replace(key=keys[0]), keys[2:])
-        state, loss = self._learn(state, keys[1])
+    def _update_cycle(self, state: TrainState, noise: CycleNoise):
+        """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``."""
+        state, steps = jax.lax.scan(self._act, state, noise.act)
+        state, loss = self._learn(state, noise.slots)
         return state, (steps, loss)
+
+    def _row_noise(self, key: chex.PRNGKey, buffer: Replay) -> CycleNoise:
+        """The noise of a row's ``updates_per_row`` cycles, leading axis (updates_per_row,).
+
+        Every env step adds one transition, so the buffer's size at each cycle's update is
+        known in advance and the replay slots can be drawn before the row runs.
+        """
+        c = self.config
+        n_cycles = c.updates_per_row
+        n_act = n_cycles * c.train_freq * (2 + NUM_ACTIONS)
+        bits = jax.random.bits(key, (n_act + n_cycles * c.batch_size,))  # flat: compiles fastest
+        act = unit_uniform(bits[:n_act]).reshape(n_cycles, c.train_freq, 2 + NUM_ACTIONS)
+        size = jnp.minimum(buffer.size + c.train_freq * jnp.arange(1, n_cycles + 1), buffer.capacity)
+        slots = uniform_index(bits[n_act:].reshape(n_cycles, c.batch_size), size[:, None])
+        return CycleNoise(act=act, slots=slots)
 
     def _greedy_scores(self, params, maps: EnvParams, v_star: chex.Array):
         """Bias and greedy-walk scores on one map: (bias_mean, bias_start, q_start, success, optimal, length)."""
@@ -282,10 +313,12 @@ class Trainer:
 
     def _row(self, state: TrainState, _=None) -> tuple[TrainState, Metrics]:
         """``log_every`` env steps of training and one metrics row."""
+        key, key_noise, key_pool = jax.random.split(state.key, 3)
+        state = state.replace(key=key)
         if self.random:  # a fresh pool of training maps for this row's episodes
-            key, key_pool = jax.random.split(state.key)
-            state = state.replace(key=key, env_state=self.env.refill(key_pool, state.env_state, state.env_params))
-        state, (steps, losses) = jax.lax.scan(self._update_cycle, state, None, length=self.config.updates_per_row)
+            state = state.replace(env_state=self.env.refill(key_pool, state.env_state, state.env_params))
+        noise = self._row_noise(key_noise, state.buffer)
+        state, (steps, losses) = jax.lax.scan(self._update_cycle, state, noise)
         hp = state.hparams
         if self.random:
             scores = jax.vmap(self._greedy_scores, in_axes=(None, 0, 0))(state.params, state.eval_maps, state.v_star)
@@ -361,8 +394,10 @@ class Trainer:
             state = state.replace(v_star=v_star, eval_maps=maps)
         else:
             state = state.replace(v_star=planning.value_iteration(env_params, hparams.discount).v)
-        keys = jax.random.split(state.key, self.config.learning_starts + 1)
-        state, _ = jax.lax.scan(self._act, state.replace(key=keys[0]), keys[1:])
+        key, key_act = jax.random.split(state.key)
+        bits = jax.random.bits(key_act, (self.config.learning_starts * (2 + NUM_ACTIONS),))  # flat, see _row_noise
+        act = unit_uniform(bits).reshape(self.config.learning_starts, 2 + NUM_ACTIONS)
+        state, _ = jax.lax.scan(self._act, state.replace(key=key), act)
         return state
 
     def run(self, state: TrainState, num_rows: int) -> tuple[TrainState, Metrics]:

@@ -1,14 +1,19 @@
 """Q-networks: shapes, the dueling identity, the Q table and the tutorial initializer."""
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxplan.agents.networks import (
+    SMALL_KERNEL_ENTRIES,
     QNetwork,
     QTable,
     ValueIterationNetwork,
+    _flat_lecun_normal,
+    _flat_normal,
+    _small_matmul,
     make_network,
     neighbourhoods,
     vin_iterations,
@@ -221,3 +226,47 @@ def test_vin_steps_are_a_contraction():
         q = {k: ValueIterationNetwork(hidden=(8,), iterations=k).apply(params, obs) for k in (50, 100, 200)}
         assert bool(jnp.all(jnp.isfinite(q[200])))
         assert float(jnp.abs(q[200] - q[100]).max()) <= 0.5 * float(jnp.abs(q[100] - q[50]).max()) + 1e-5
+
+
+@pytest.mark.parametrize("shape", [(2, 10), (10, 4), (25, 64), (64, 1), (3, 3, 4, 16), (9, 8)])
+def test_flat_initializers_equal_flax_initializers_bitwise(shape):
+    for seed in range(3):
+        key = jax.random.key(seed)
+        np.testing.assert_array_equal(_flat_lecun_normal(key, shape), nn.initializers.lecun_normal()(key, shape))
+        np.testing.assert_array_equal(_flat_normal(0.3)(key, shape), nn.initializers.normal(0.3)(key, shape))
+
+
+@pytest.mark.parametrize("lead", [(), (7,), (3, 5)])
+def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead):
+    kx, kw, kg = jax.random.split(KEY, 3)
+    x = jax.random.normal(kx, (*lead, 2, 10))
+    w = jax.random.normal(kw, (10, 4))
+    g = jax.random.normal(kg, (*lead, 2, 4))
+
+    def via(f):
+        y, vjp = jax.vjp(f, x, w)
+        return (y, *vjp(g))
+
+    for a, b in zip(via(_small_matmul), via(jnp.matmul), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_small_kernels_take_the_small_matmul_and_gradients_match_dense():
+    # A network with small kernels (2 x 10, 10 x 4) against the same parameters in plain flax Dense.
+    module = QNetwork(hidden=(10,), init_scheme="tutorial")
+    obs = jax.random.normal(KEY, (3, 32, 2))
+    params = module.init(jax.random.key(1), obs[0])
+    assert params["params"]["Dense_0"]["kernel"].size <= SMALL_KERNEL_ENTRIES
+
+    def plain(p, o):
+        h = nn.relu(o @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"])
+        return h @ p["q"]["kernel"] + p["q"]["bias"]
+
+    def loss(apply):
+        return lambda p: jnp.sum(jax.vmap(apply, in_axes=(None, 0))(p, obs) ** 2)
+
+    lo, grads = jax.value_and_grad(loss(lambda p, o: module.apply(p, o)))(params)
+    lo_ref, grads_ref = jax.value_and_grad(loss(lambda p, o: plain(p["params"], o)))(params)
+    np.testing.assert_allclose(lo, lo_ref, rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(grads), jax.tree.leaves(grads_ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.agents.policy import epsilon_greedy, greedy_action, linear_epsilon
+from jaxplan.agents.policy import epsilon_greedy, epsilon_greedy_uniform, greedy_action, linear_epsilon
 
 N = 8000
 KEYS = jax.random.split(jax.random.key(0), N)
@@ -79,3 +79,20 @@ def test_linear_epsilon_constant_schedule_and_one_step_decay():
         assert float(linear_epsilon(step, 0.1, 0.1, 1.0)) == pytest.approx(0.1)
     assert float(linear_epsilon(1, 1.0, 0.0, 1.0)) == pytest.approx(0.0)
     assert float(linear_epsilon(0, 1.0, 0.0, 0.0)) == pytest.approx(1.0)  # decay 0 treated as 1: no nan
+
+
+def test_epsilon_greedy_is_epsilon_greedy_uniform_of_one_uniform_draw():
+    q = jnp.array([0.3, 0.3, -1.0, 0.1])
+    for eps in (0.0, 0.4, 1.0):
+        via_key = EPS_GREEDY(KEYS[:500], q, eps)
+        u = jax.vmap(lambda k: jax.random.uniform(k, (6,)))(KEYS[:500])
+        via_u = jax.vmap(epsilon_greedy_uniform, in_axes=(0, None, None))(u, q, eps)
+        np.testing.assert_array_equal(via_key, via_u)
+
+
+def test_epsilon_greedy_uniform_reads_coin_action_and_tie_noise():
+    q = jnp.array([1.0, 1.0, 0.0, 0.0])
+    # coin 0.9 >= eps 0.5: greedy; the tie between actions 0 and 1 goes to the larger noise.
+    assert int(epsilon_greedy_uniform(jnp.array([0.9, 0.0, 0.1, 0.8, 0.99, 0.99]), q, 0.5)) == 1
+    # coin 0.2 < eps 0.5: the random action floor(0.6 * 4) = 2.
+    assert int(epsilon_greedy_uniform(jnp.array([0.2, 0.6, 0.1, 0.8, 0.0, 0.0]), q, 0.5)) == 2

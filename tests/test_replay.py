@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.agents.replay import Transition, replay_add, replay_init, replay_sample
+from jaxplan.agents.replay import Transition, replay_add, replay_gather, replay_init, replay_sample, sample_slots
 
 ADD = jax.jit(replay_add)
 SAMPLE = jax.jit(replay_sample, static_argnums=2)
@@ -97,3 +97,17 @@ def test_sample_has_batch_leading_axis():
     batch = SAMPLE(buf, jax.random.key(2), 3)
     assert batch.obs.shape == (3, 4, 4, 4)
     assert batch.action.shape == batch.reward.shape == batch.terminated.shape == (3,)
+
+
+def test_sample_slots_and_gather_match_replay_sample():
+    buf = replay_init(10, (2,))
+    for i in range(6):
+        buf = ADD(buf, _marked(i))
+    key = jax.random.key(3)
+    batch = SAMPLE(buf, key, 64)
+    slots = sample_slots(key, buf.size, (64,))
+    assert int(slots.min()) >= 0 and int(slots.max()) < 6
+    got = replay_gather(buf, slots)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(batch), strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(got.action, slots)  # slot i holds the transition marked i

@@ -430,3 +430,27 @@ def test_train_accepts_int_seeds_and_typed_keys():
 def test_train_accepts_legacy_uint32_keys():
     out = jax.eval_shape(make_train(CFG), jax.random.PRNGKey(0))
     assert out.metrics.loss.shape == (CFG.num_rows,)
+
+
+def test_row_noise_slots_lie_in_the_filled_part_of_the_buffer_at_every_update():
+    # A buffer still filling during the row (8 slots after the prefill, 4 more per cycle, capacity
+    # 30): each cycle's slots must be below that cycle's size and reach up to it.
+    cfg = CFG.replace(buffer_size=30, batch_size=8, learning_starts=8, train_freq=4, log_every=40, total_steps=48)
+    trainer = Trainer(cfg)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    assert int(state.buffer.size) == 8
+
+    def cycles(state, key):
+        noise = trainer._row_noise(key, state.buffer)
+
+        def body(s, n):
+            s, _ = jax.lax.scan(trainer._act, s, n.act)
+            return trainer._learn(s, n.slots)[0], (s.buffer.size, n.slots.max())
+
+        return jax.lax.scan(body, state, noise)[1]
+
+    sizes, max_slots = jax.jit(jax.vmap(cycles, in_axes=(None, 0)))(state, jax.random.split(jax.random.key(1), 200))
+    expected = np.minimum(8 + 4 * np.arange(1, cfg.updates_per_row + 1), 30)
+    np.testing.assert_array_equal(np.asarray(sizes)[0], expected)  # the size the noise assumed
+    assert np.all(np.asarray(max_slots) < expected)
+    np.testing.assert_array_equal(np.asarray(max_slots).max(axis=0), expected - 1)

@@ -4,21 +4,92 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import chex
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 NUM_ACTIONS = 4
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
+# Dense kernels of at most this many entries (in x out) take ``_small_matmul``, whose kernel
+# gradient is a broadcast product summed over the batch instead of a batched dot: XLA:CPU runs
+# a batched dot as one small matmul call per seed, which dominated the ``paper`` preset's update
+# (2 -> 10 -> 4 at 256 seeds: 1.36x faster updates; no change on the default preset's 64 x 4 head).
+SMALL_KERNEL_ENTRIES = 256
+
+
+@jax.custom_vjp
+def _small_matmul(x: chex.Array, kernel: chex.Array) -> chex.Array:
+    """x (..., I) @ kernel (I, O) -> (..., O); its kernel gradient is the broadcast product
+    (I, O, N) of the flattened batch summed over N (see ``SMALL_KERNEL_ENTRIES``)."""
+    return x @ kernel
+
+
+def _small_matmul_fwd(x, kernel):
+    return x @ kernel, (x, kernel)
+
+
+def _small_matmul_bwd(res, g):
+    x, kernel = res
+    xt = x.reshape(-1, x.shape[-1]).T  # (I, N)
+    gt = g.reshape(-1, g.shape[-1]).T  # (O, N)
+    d_kernel = jnp.sum(xt[:, None, :] * gt[None, :, :], axis=-1)  # (I, O), a reduction over N
+    return g @ kernel.T, d_kernel
+
+
+_small_matmul.defvjp(_small_matmul_fwd, _small_matmul_bwd)
+
+
+def _dense_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    """``lax.dot_general`` for ``nn.Dense``, except that kernels of at most
+    ``SMALL_KERNEL_ENTRIES`` entries take ``_small_matmul`` (the same values; gradients equal
+    up to float rounding)."""
+    if rhs.ndim == 2 and rhs.size <= SMALL_KERNEL_ENTRIES and dimension_numbers == (((lhs.ndim - 1,), (0,)), ((), ())):
+        return _small_matmul(lhs, rhs)
+    return jax.lax.dot_general(
+        lhs, rhs, dimension_numbers, precision=precision, preferred_element_type=preferred_element_type
+    )
+
+
+def _dense(features: int, kernel_init, bias_init, name: str | None = None) -> nn.Dense:
+    return nn.Dense(features, kernel_init=kernel_init, bias_init=bias_init, dot_general=_dense_dot_general, name=name)
+
+
+LECUN_TRUNCATION = 2.0  # lecun_normal: a normal truncated at +-2 standard deviations
+LECUN_STD_CORRECTION = 0.87962566103423978  # std of N(0, 1) truncated to [-2, 2]
+
+
+def _flat_normal(stddev: float):
+    """``nn.initializers.normal(stddev)``, drawn flat and reshaped (the same values)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return (jax.random.normal(key, (math.prod(shape),), dtype) * stddev).reshape(shape)
+
+    return init
+
+
+def _flat_lecun_normal(key, shape, dtype=jnp.float32):
+    """``nn.initializers.lecun_normal()`` (fan in = all axes but the last), drawn flat and
+    reshaped (the same values)."""
+    stddev = jnp.sqrt(jnp.array(1.0 / math.prod(shape[:-1]), dtype)) / jnp.array(LECUN_STD_CORRECTION, dtype)
+    flat = jax.random.truncated_normal(key, -LECUN_TRUNCATION, LECUN_TRUNCATION, (math.prod(shape),), dtype)
+    return (flat * stddev).reshape(shape)
 
 
 def _initializers(init: str):
-    """(kernel_init, bias_init): ``"tutorial"`` is N(0, 0.3) weights and 0.1 biases."""
+    """(kernel_init, bias_init): ``"tutorial"`` is N(0, 0.3) weights and 0.1 biases, ``"default"``
+    lecun normal weights and zero biases.
+
+    Values equal flax's initializers; the draws are flat because under ``vmap`` a draw of a
+    (seeds, in, out) block compiles to a threefry kernel that LLVM takes ~0.3 s over, against
+    a few ms for (seeds, in * out) (measured on the ``paper`` preset at 256 seeds).
+    """
     if init == "tutorial":
-        return nn.initializers.normal(0.3), nn.initializers.constant(0.1)
-    return nn.initializers.lecun_normal(), nn.initializers.zeros
+        return _flat_normal(0.3), nn.initializers.constant(0.1)
+    return _flat_lecun_normal, nn.initializers.zeros
 
 
 def _q_head(x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str) -> chex.Array:
@@ -27,11 +98,11 @@ def _q_head(x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: in
     ``__call__``, so the layers are that module's submodules (Dense_0, ..., q)."""
     kernel_init, bias_init = _initializers(init)
     for width in hidden:
-        x = nn.relu(nn.Dense(width, kernel_init=kernel_init, bias_init=bias_init)(x))
+        x = nn.relu(_dense(width, kernel_init, bias_init)(x))
     if not dueling:
-        return nn.Dense(num_actions, kernel_init=kernel_init, bias_init=bias_init, name="q")(x)
-    value = nn.Dense(1, kernel_init=kernel_init, bias_init=bias_init, name="value")(x)
-    advantage = nn.Dense(num_actions, kernel_init=kernel_init, bias_init=bias_init, name="advantage")(x)
+        return _dense(num_actions, kernel_init, bias_init, name="q")(x)
+    value = _dense(1, kernel_init, bias_init, name="value")(x)
+    advantage = _dense(num_actions, kernel_init, bias_init, name="advantage")(x)
     return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
 
 
@@ -118,7 +189,7 @@ class ValueIterationNetwork(nn.Module):
         from_r = nn.Dense(self.channels, kernel_init=kernel_init, bias_init=bias_init, name="transition_reward")(
             neighbourhoods(r)
         )  # (N, H, W, channels)
-        logits = self.param("transition_logits", nn.initializers.normal(1.0), (9, self.channels))
+        logits = self.param("transition_logits", _flat_normal(1.0), (9, self.channels))
         discount = nn.sigmoid(self.param("transition_discount", nn.initializers.constant(2.0), (self.channels,)))
         weights = discount * nn.softmax(logits, axis=0)  # (9, channels), each column sums to gamma_c
 

@@ -24,10 +24,20 @@ def epsilon_greedy(key: chex.PRNGKey, q: chex.Array, epsilon: chex.Array) -> che
     """A uniform random action with probability ``epsilon``, else a greedy one (random ties): () int32.
 
     One draw of ``2 + num_actions`` uniforms serves the coin, the random action and the
-    tie-break noise (one PRNG call per step instead of four).
+    tie-break noise (one PRNG call per step instead of four); see ``epsilon_greedy_uniform``.
+    """
+    return epsilon_greedy_uniform(jax.random.uniform(key, (2 + q.shape[-1],)), q, epsilon)
+
+
+def epsilon_greedy_uniform(u: chex.Array, q: chex.Array, epsilon: chex.Array) -> chex.Array:
+    """``epsilon_greedy`` from pre-drawn uniforms ``u`` of shape (2 + num_actions,) in [0, 1):
+    ``u[0]`` the explore coin, ``u[1]`` the random action, ``u[2:]`` the tie-break noise.
+
+    Lets a trainer draw the noise of many steps in one PRNG call (on CPU each call is a loop
+    of its own in the compiled program).
     """
     n = q.shape[-1]
-    u = jax.random.uniform(key, (2 + n,))
+    chex.assert_shape(u, (2 + n,))
     explore = u[0] < epsilon
     random_action = jnp.minimum((u[1] * n).astype(jnp.int32), n - 1)
     greedy = jnp.argmax(jnp.where(q >= jnp.max(q), u[2:], -1.0)).astype(jnp.int32)

@@ -59,5 +59,15 @@ def replay_add(buffer: Replay, transition: Transition) -> Replay:
 
 def replay_sample(buffer: Replay, key: chex.PRNGKey, batch_size: int) -> Transition:
     """``batch_size`` transitions drawn uniformly, with replacement, from the filled slots only."""
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
-    return jax.tree.map(lambda store: store[idx], buffer.data)
+    return replay_gather(buffer, sample_slots(key, buffer.size, (batch_size,)))
+
+
+def sample_slots(key: chex.PRNGKey, size: chex.Array, shape: tuple[int, ...]) -> chex.Array:
+    """Uniform slot indices in ``[0, size)`` (``size`` broadcasts against ``shape``; 0 counts as 1):
+    int32 of ``shape``."""
+    return jax.random.randint(key, shape, 0, jnp.maximum(size, 1))
+
+
+def replay_gather(buffer: Replay, slots: chex.Array) -> Transition:
+    """The transitions at ``slots`` (B,): each field (B, ...)."""
+    return jax.tree.map(lambda store: store[slots], buffer.data)
