@@ -57,6 +57,7 @@ def run_one(
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     from jaxplan.agents import preset
+    from jaxplan.agents.networks import NUM_ACTIONS
     from jaxplan.env import GridWorld
     from jaxplan.trainer import Trainer, batch_inputs, seed_keys, shard_seeds
 
@@ -74,7 +75,7 @@ def run_one(
 
         def act_one(state):  # one env step with its own key, as a per-step loop would do it
             key, key_step = jax.random.split(state.key)
-            return trainer._act(state.replace(key=key), key_step)
+            return trainer._act(state.replace(key=key), jax.random.uniform(key_step, (2 + NUM_ACTIONS,)))
 
         act = jax.jit(act_one)
         learn_fn = jax.jit(trainer._learn)
