@@ -20,7 +20,7 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "bench.json").read_text())
     rows = {r["name"]: r for r in report["workloads"]}
-    assert set(rows) == set(only)
+    assert set(only) <= set(rows)  # --only takes prefixes (env-only/1 also runs env-only/1024)
     for r in rows.values():
         assert r["steps_per_s"] > 0 and r["compile_s"] > 0 and r["peak_rss_mb"] > 0
         assert r["x_baseline"] == pytest.approx(r["steps_per_s"] / rows["baseline/python-loop/1"]["steps_per_s"])
