@@ -68,6 +68,8 @@ LOG_EVERY = 200  # env steps per metrics row (all configs; see build_configs)
 QUICK_LOG_EVERY = 200  # env steps per metrics row in --quick
 QUICK_ROWS = 3
 N_BOOT = 2000
+COMPILE_COST_S = 5.0  # Unit.cost: one trainer compile while the other device trains
+DUELING_COST = 1.3  # Unit.cost: a dueling network's update time over a plain one's (measured)
 NEVER = "never"
 NULL_IS_NEVER = ("first_optimal_steps",)  # in results.json, null there means "never" (censored, infinite)
 SCHEMA = "jaxplan.compare/1"
@@ -249,13 +251,20 @@ class Unit:
         return "+".join(f"{p}/{a}" for p, a, _ in self.items)
 
     def cost(self) -> float:
-        """Rough seconds on one core of a small CPU (a compile, then each call), to balance devices."""
-        total = 8.0  # a compile
+        """Rough seconds on one of two busy cores (a compile, then each call), to balance devices.
+
+        Calibrated on this 2-core CPU with 32 seeds (a cold run: compiles ~5 s; default/dqn
+        13.5 s; the dueling head ~1.3x that; paper/dqn 0.7 s).
+        """
+        total = COMPILE_COST_S
         for _, _, cfg in self.items:
-            widths = [2, *cfg.hidden, 4] if cfg.network != "table" else [25, 4]
+            h, w = cfg.map_shape
+            obs = {"offset": 2, "onehot": h * w, "grid": 4 * h * w}[cfg.obs_mode]
+            widths = [obs, *cfg.hidden, 4] if cfg.network != "table" else [obs, 4]
             macs = sum(a * b for a, b in zip(widths, widths[1:], strict=False))
             updates = (cfg.total_steps - cfg.learning_starts) / cfg.train_freq
-            total += 8.7e-9 * updates * cfg.batch_size * macs + 6e-5 * cfg.total_steps
+            learn = 5.2e-9 * updates * cfg.batch_size * macs * (DUELING_COST if cfg.dueling else 1.0)
+            total += learn + 6e-5 * cfg.total_steps
         return total
 
 
