@@ -3,8 +3,17 @@
 from jaxplan.agents.config import ALGORITHMS, PRESETS, Config, HyperParams, preset
 from jaxplan.agents.losses import double_q_learning_td, q_learning_td, td_error
 from jaxplan.agents.networks import QNetwork, QTable, make_network
-from jaxplan.agents.policy import epsilon_greedy, linear_epsilon
-from jaxplan.agents.replay import Replay, Transition, replay_add, replay_init, replay_sample
+from jaxplan.agents.noise import uniform_index, unit_uniform
+from jaxplan.agents.policy import epsilon_greedy, epsilon_greedy_uniform, linear_epsilon
+from jaxplan.agents.replay import (
+    Replay,
+    Transition,
+    replay_add,
+    replay_gather,
+    replay_init,
+    replay_sample,
+    sample_slots,
+)
 
 __all__ = [
     "ALGORITHMS",
@@ -17,12 +26,17 @@ __all__ = [
     "Transition",
     "double_q_learning_td",
     "epsilon_greedy",
+    "epsilon_greedy_uniform",
     "linear_epsilon",
     "make_network",
     "preset",
     "q_learning_td",
     "replay_add",
+    "replay_gather",
     "replay_init",
     "replay_sample",
+    "sample_slots",
     "td_error",
+    "uniform_index",
+    "unit_uniform",
 ]
