@@ -65,6 +65,8 @@ from typing import Any
 
 import numpy as np
 
+from jaxplan.files import write_text_atomic
+
 PROG = "generalize.py"
 SCHEMA = "jaxplan.generalize/2"
 ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
@@ -588,7 +590,7 @@ def save_test_set(folder: Path, ts: TestSet) -> tuple[Path, Path]:
     for i, text in enumerate(ts.ascii()):
         lines += ["", f"; map {i}: BFS length {int(ts.bfs[i])}", text]
     txt = folder / f"{ts.name}.txt"
-    _atomic_write(txt, "\n".join(lines) + "\n")
+    write_text_atomic(txt, "\n".join(lines) + "\n")
     return npz, txt
 
 
@@ -836,17 +838,6 @@ def plan(settings: Settings, test_sets: dict[str, TestSet]) -> list[Cell]:
             if name in tests:  # its observation exists only on maps of its own size
                 add("paper", alg, BASELINE_MAP, cfg, {"test_set": tests[name]}, settings.seeds * cfg.total_steps * 25)
     return cells
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` via a temporary file in the same folder, fsync and rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def load_cell(out: Path, cell: Cell) -> dict | None:
@@ -1122,7 +1113,7 @@ def run(settings: Settings, stream=None) -> Report:
             **body,
             "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
         }
-        _atomic_write(cell_dir / cell.filename, json.dumps(data, separators=(",", ":")))
+        write_text_atomic(cell_dir / cell.filename, json.dumps(data, separators=(",", ":")))
         results[cell.hash] = data
         trained.append(cell.hash)
         progress.finish(cell, f"{note} ({body['timing']['wall_s']:.0f} s)")
@@ -1139,7 +1130,7 @@ def run(settings: Settings, stream=None) -> Report:
     }
     outputs = write_outputs(out, doc, settings, results, cells, test_sets)
     doc["timing"]["wall_s"] = round(time.perf_counter() - t0, 1)
-    _atomic_write(out / "results.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     progress.say(
         f"done in {_clock(time.perf_counter() - t0)}: {len(trained)} trained, {len(cells) - len(missing)} already"
         f" complete; results in {out}"
@@ -1405,7 +1396,7 @@ def write_outputs(out: Path, doc: dict, settings: Settings, results: dict, cells
     os.replace(tmp, out / "gallery.png")
     outputs.append(out / "gallery.png")
     doc["figures"] = [p.name for p in outputs]
-    _atomic_write(out / "summary.md", summary_markdown(doc))
+    write_text_atomic(out / "summary.md", summary_markdown(doc))
     outputs.append(out / "summary.md")
     return [*outputs, out / "results.json"]
 

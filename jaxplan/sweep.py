@@ -111,6 +111,8 @@ try:  # Python 3.11+; on 3.10 TOML spec files are refused with a clear message
 except ModuleNotFoundError:  # pragma: no cover - depends on the interpreter
     tomllib = None
 
+from jaxplan.files import write_text_atomic
+
 SCHEMA = 1  # version of the cell-file format (part of every cell hash)
 DEFAULT_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
 DEFAULT_MAPS = ("paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16", "random-8x8")
@@ -675,19 +677,8 @@ def load_cell(out: Path, cell: Cell) -> dict | None:
     return data if ok else None
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder, fsync and rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _write_cell(out: Path, cell: Cell, data: dict) -> None:
-    _atomic_write(cell_path(out, cell), json.dumps(data, indent=1, default=_jsonable))
+    write_text_atomic(cell_path(out, cell), json.dumps(data, indent=1, default=_jsonable))
 
 
 def _cell_written(cell: Cell) -> None:
@@ -1119,7 +1110,7 @@ def _write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
     writer.writeheader()
     for r in rows:
         writer.writerow({k: _csv_value(r.get(k)) for k in columns})
-    _atomic_write(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue())
 
 
 def run_rows(cells: list[Cell], results: dict[str, dict]) -> list[dict]:
@@ -1282,7 +1273,7 @@ def write_outputs(spec: SweepSpec, cells: list[Cell], results: dict[str, dict], 
         "Mean over seeds [95% bootstrap interval]. `length_ratio` is over successful seeds and"
         " `steps_to_optimal` over seeds that reached an optimal greedy path (n shown when fewer).\n\n"
     )
-    _atomic_write(out / "aggregate.md", header + markdown_table(table, axis_names))
+    write_text_atomic(out / "aggregate.md", header + markdown_table(table, axis_names))
     paths += [out / "aggregate.csv", out / "aggregate.md"]
     if spec.plots and table:
         paths += write_plots(out, cells, results, table, axis_names)
@@ -1302,7 +1293,7 @@ def write_outputs(spec: SweepSpec, cells: list[Cell], results: dict[str, dict], 
         "stale_cell_files": stale,
         "versions": _versions(),
     }
-    _atomic_write(out / "sweep.json", json.dumps(manifest, indent=1, default=_jsonable))
+    write_text_atomic(out / "sweep.json", json.dumps(manifest, indent=1, default=_jsonable))
     return [*paths, out / "sweep.json"]
 
 
