@@ -8,11 +8,13 @@ import pytest
 
 from jaxplan.agents.networks import (
     SMALL_KERNEL_ENTRIES,
+    UNROLL_MAX,
     QNetwork,
     QTable,
     ValueIterationNetwork,
     _flat_lecun_normal,
     _flat_normal,
+    _matmul,
     _small_matmul,
     make_network,
     neighbourhoods,
@@ -236,12 +238,34 @@ def test_flat_initializers_equal_flax_initializers_bitwise(shape):
         np.testing.assert_array_equal(_flat_normal(0.3)(key, shape), nn.initializers.normal(0.3)(key, shape))
 
 
-@pytest.mark.parametrize("lead", [(), (7,), (3, 5)])
-def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead):
+@pytest.mark.parametrize("k", [1, 2, UNROLL_MAX, UNROLL_MAX + 1, 64])
+def test_matmul_equals_the_plain_product_unrolled_or_not(k):
+    ka, kb = jax.random.split(KEY)
+    a, b = jax.random.normal(ka, (3, 5, k)), jax.random.normal(kb, (k, 4))
+    np.testing.assert_allclose(_matmul(a, b), a @ b, rtol=1e-5, atol=1e-5)
+
+
+def _dot_count(fn, *args) -> int:
+    return str(jax.make_jaxpr(fn)(*args)).count("dot_general")
+
+
+def test_matmul_unrolls_up_to_unroll_max_terms():
+    a = jnp.ones((8, UNROLL_MAX))
+    assert _dot_count(_matmul, a, jnp.ones((UNROLL_MAX, 4))) == 0
+    assert _dot_count(_matmul, jnp.ones((8, UNROLL_MAX + 1)), jnp.ones((UNROLL_MAX + 1, 4))) == 1
+
+
+# (lead, rows, in, out): batches of one row (the actor), of a few, of more than UNROLL_MAX rows
+# (dW summed, not unrolled); a kernel with more inputs than UNROLL_MAX (a matmul forward).
+@pytest.mark.parametrize(
+    "lead, rows, n_in, n_out",
+    [((), 1, 2, 10), ((7,), 2, 10, 4), ((3, 5), 2, 10, 4), ((), UNROLL_MAX + 8, 10, 4), ((2,), 40, 64, 4)],
+)
+def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead, rows, n_in, n_out):
     kx, kw, kg = jax.random.split(KEY, 3)
-    x = jax.random.normal(kx, (*lead, 2, 10))
-    w = jax.random.normal(kw, (10, 4))
-    g = jax.random.normal(kg, (*lead, 2, 4))
+    x = jax.random.normal(kx, (*lead, rows, n_in))
+    w = jax.random.normal(kw, (n_in, n_out))
+    g = jax.random.normal(kg, (*lead, rows, n_out))
 
     def via(f):
         y, vjp = jax.vjp(f, x, w)
@@ -249,6 +273,17 @@ def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead):
 
     for a, b in zip(via(_small_matmul), via(jnp.matmul), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_paper_network_update_has_no_dot():
+    # The paper preset's 2 -> 10 -> 4 network on a batch of 32: value and gradients without a
+    # single dot (each contraction unrolled), so a vmapped update runs no per-seed matmul calls.
+    module = QNetwork(hidden=(10,), init_scheme="tutorial")
+    obs = jnp.ones((32, 2))
+    params = module.init(jax.random.key(1), obs[0])
+    loss = jax.value_and_grad(lambda p: jnp.sum(module.apply(p, obs) ** 2))
+    assert _dot_count(jax.vmap(loss), jax.tree.map(lambda x: jnp.stack([x, x]), params)) == 0
+    assert _dot_count(lambda p: module.apply(p, obs[0]), params) == 0
 
 
 def test_small_kernels_take_the_small_matmul_and_gradients_match_dense():

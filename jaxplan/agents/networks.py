@@ -14,30 +14,47 @@ import jax.numpy as jnp
 
 NUM_ACTIONS = 4
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
-# Dense kernels of at most this many entries (in x out) take ``_small_matmul``, whose kernel
-# gradient is a broadcast product summed over the batch instead of a batched dot: XLA:CPU runs
-# a batched dot as one small matmul call per seed, which dominated the ``paper`` preset's update
-# (2 -> 10 -> 4 at 256 seeds: 1.36x faster updates; no change on the default preset's 64 x 4 head).
+# Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
+# ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
+# both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
+# terms (the forward pass over the inputs, ``dx`` over the outputs, ``dW`` over the batch rows)
+# as that many multiply-adds: no dot, no reduce. Longer contractions stay a matmul (forward,
+# ``dx``) or a broadcast product summed over the batch (``dW``). Measured at 256 seeds on the
+# ``paper`` preset (2 -> 10 -> 4, batch 32: everything unrolled), the whole trainer runs 1.6x
+# faster than with matmuls and a summed ``dW``.
 SMALL_KERNEL_ENTRIES = 256
+UNROLL_MAX = 32
+
+
+def _matmul(a: chex.Array, b: chex.Array) -> chex.Array:
+    """a (..., K) @ b (K, O): for K <= UNROLL_MAX the K multiply-adds ``sum_k a[..., k, None] * b[k]``."""
+    if b.shape[0] > UNROLL_MAX:
+        return a @ b
+    out = a[..., 0, None] * b[0]
+    for k in range(1, b.shape[0]):
+        out = out + a[..., k, None] * b[k]
+    return out
 
 
 @jax.custom_vjp
 def _small_matmul(x: chex.Array, kernel: chex.Array) -> chex.Array:
-    """x (..., I) @ kernel (I, O) -> (..., O); its kernel gradient is the broadcast product
-    (I, O, N) of the flattened batch summed over N (see ``SMALL_KERNEL_ENTRIES``)."""
-    return x @ kernel
+    """x (..., I) @ kernel (I, O) for a small kernel, with ``dx = g @ kernel.T`` and ``dW = x.T @ g``
+    (over the flattened batch) each unrolled where short enough (see ``UNROLL_MAX``)."""
+    return _matmul(x, kernel)
 
 
 def _small_matmul_fwd(x, kernel):
-    return x @ kernel, (x, kernel)
+    return _matmul(x, kernel), (x, kernel)
 
 
 def _small_matmul_bwd(res, g):
     x, kernel = res
-    xt = x.reshape(-1, x.shape[-1]).T  # (I, N)
-    gt = g.reshape(-1, g.shape[-1]).T  # (O, N)
-    d_kernel = jnp.sum(xt[:, None, :] * gt[None, :, :], axis=-1)  # (I, O), a reduction over N
-    return g @ kernel.T, d_kernel
+    x_rows, g_rows = x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1])  # (N, I), (N, O)
+    if x_rows.shape[0] <= UNROLL_MAX:
+        d_kernel = _matmul(x_rows.T, g_rows)
+    else:
+        d_kernel = jnp.sum(x_rows[:, :, None] * g_rows[:, None, :], axis=0)  # (I, O)
+    return _matmul(g, kernel.T), d_kernel
 
 
 _small_matmul.defvjp(_small_matmul_fwd, _small_matmul_bwd)
@@ -45,9 +62,10 @@ _small_matmul.defvjp(_small_matmul_fwd, _small_matmul_bwd)
 
 def _dense_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
     """``lax.dot_general`` for ``nn.Dense``, except that kernels of at most
-    ``SMALL_KERNEL_ENTRIES`` entries take ``_small_matmul`` (the same values; gradients equal
-    up to float rounding)."""
-    if rhs.ndim == 2 and rhs.size <= SMALL_KERNEL_ENTRIES and dimension_numbers == (((lhs.ndim - 1,), (0,)), ((), ())):
+    ``SMALL_KERNEL_ENTRIES`` entries take ``_small_matmul`` (the same values and gradients, up to
+    float rounding)."""
+    plain = dimension_numbers == (((lhs.ndim - 1,), (0,)), ((), ()))
+    if rhs.ndim == 2 and rhs.size <= SMALL_KERNEL_ENTRIES and plain:
         return _small_matmul(lhs, rhs)
     return jax.lax.dot_general(
         lhs, rhs, dimension_numbers, precision=precision, preferred_element_type=preferred_element_type
