@@ -20,8 +20,9 @@ VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled int
 # terms (the forward pass over the inputs, ``dx`` over the outputs, ``dW`` over the batch rows)
 # as that many multiply-adds: no dot, no reduce. Longer contractions stay a matmul (forward,
 # ``dx``) or a broadcast product summed over the batch (``dW``). Measured at 256 seeds on the
-# ``paper`` preset (2 -> 10 -> 4, batch 32: everything unrolled), the whole trainer runs 1.6x
-# faster than with matmuls and a summed ``dW``.
+# ``paper`` preset (2 -> 10 -> 4, batch 32: everything unrolled), the whole trainer runs
+# 1.4-1.7x faster than with matmuls and a summed ``dW``; the ``default`` preset (whose only
+# small kernel is its 64 x 4 head) runs as before.
 SMALL_KERNEL_ENTRIES = 256
 UNROLL_MAX = 32
 
