@@ -1,0 +1,190 @@
+"""Pinned digests of real outputs: a refactor must reproduce them bitwise.
+
+Recorded at a594b12 (before the edge was reshaped around one driver) with jax 0.10.2 on the
+2-core x86-64 CPU this project is built on: the parameters, metrics, evaluation and Q tables of
+``jaxplan.train`` for three configs (the paper preset, the default preset with batched
+hyperparameters, a value iteration network on random maps), a ``jaxplan train`` run (its saved
+state and metrics, and its summary), and the numbers of ``compare.py --quick``'s results.json.
+
+The digests hold for one JAX version on one kind of machine (XLA's code generation differs
+between releases and CPUs): elsewhere the tests skip, saying why.
+"""
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxplan
+from jaxplan.agents.config import Config, preset
+
+REPO = Path(__file__).resolve().parents[1]
+PINNED_JAX = "0.10.2"
+PINNED_MACHINE = "x86_64"
+
+pytestmark = pytest.mark.skipif(
+    jax.__version__ != PINNED_JAX or __import__("platform").machine() != PINNED_MACHINE,
+    reason=f"digests pinned with jax {PINNED_JAX} on {PINNED_MACHINE}",
+)
+
+
+def digest(tree) -> str:
+    """sha256 over every leaf's path, dtype, shape and bytes (typed keys as their key data)."""
+    h = hashlib.sha256()
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    for path, leaf in leaves:
+        if hasattr(leaf, "dtype") and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+        a = np.asarray(leaf)
+        h.update(f"{jax.tree_util.keystr(path)}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:24]
+
+
+def result_digests(result) -> dict[str, str]:
+    return {
+        "state": digest(result.state),
+        "metrics": digest(result.metrics._asdict()),
+        "evaluation": digest(result.evaluation._asdict()),
+        "q_table": digest(result.q_table),
+    }
+
+
+PAPER = preset("dqn", "paper", map="tutorial-4x4", total_steps=1400, log_every=200)
+DEFAULT = preset("double_dueling", "default", map="paper-5x5", total_steps=3000, log_every=500)
+RANDOM = Config(
+    algorithm="dqn",
+    map="random-5x5",
+    obs_mode="grid",
+    network="vin",
+    hidden=(16,),
+    buffer_size=2000,
+    batch_size=16,
+    learning_starts=200,
+    train_freq=8,
+    total_steps=200 + 2 * 400,
+    log_every=400,
+    num_eval_maps=8,
+    max_steps=40,
+)
+
+
+def _default_hparams():
+    hp = jax.tree.map(lambda x: jnp.stack([x, x]), DEFAULT.hyperparams())
+    return hp.replace(lr=jnp.asarray([3e-4, 1e-3], jnp.float32))
+
+
+CASES = {
+    "paper": (lambda: jaxplan.train(PAPER, seeds=3, devices=1)),
+    "default-batched-lr": (lambda: jaxplan.train(DEFAULT, seeds=2, hparams=_default_hparams(), devices=1)),
+    "random-vin": (lambda: jaxplan.train(RANDOM, seeds=2, seed=5, devices=1)),
+}
+
+PINNED = {
+    "paper": {
+        "state": "1d7bad6285f0beb610cb6d66",
+        "metrics": "a3595ae2b8715ed0395b10c0",
+        "evaluation": "dd819312e57d7a830b543e0d",
+        "q_table": "c8a29db72211160be57674bb",
+    },
+    "default-batched-lr": {
+        "state": "c6106b92646c3fce6cf5216f",
+        "metrics": "8245bdb1fa930251dd9f6f80",
+        "evaluation": "3e127ec1e564b1423efe4287",
+        "q_table": "f921e123f892bf134747b91d",
+    },
+    "random-vin": {
+        "state": "3ea26ec9f79b8b4c1bbfb71b",
+        "metrics": "2de0013d57ed6af0725f4eb5",
+        "evaluation": "5a49592d2db1461e0e07e382",
+        "q_table": "289fa5b8709b402fce411d96",
+    },
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_train_reproduces_the_pinned_digests(name):
+    assert result_digests(CASES[name]()) == PINNED[name]
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "jaxplan.cli", *args], cwd=cwd, capture_output=True, text=True, timeout=600
+    )
+
+
+def _summary_digest(stdout: str) -> str:
+    """The summary without its wall time (``, 12.3 s)``) and the run folder's lines."""
+    import re
+
+    lines = [re.sub(r", [0-9.]+ s\)$", ")", line) for line in stdout.splitlines() if "saved" not in line]
+    lines = [line for line in lines if not line.strip().startswith("next:")]
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()[:24]
+
+
+# The chunked CLI run equals the one-shot ``jaxplan.train`` run of the same config bitwise.
+PINNED_CLI = {
+    "state": PINNED["paper"]["state"],
+    "metrics": PINNED["paper"]["metrics"],
+    "summary": "56f2f1c923a6e4876e4d1ad7",
+}
+
+
+@pytest.mark.slow
+def test_cli_train_reproduces_the_pinned_digests(tmp_path):
+    from jaxplan.checkpoint import load_run
+
+    out = tmp_path / "run"
+    proc = _cli(
+        "train",
+        "-a",
+        "dqn",
+        "-p",
+        "paper",
+        "-m",
+        "tutorial-4x4",
+        "--set",
+        "total_steps=1400",
+        "log_every=200",
+        "--seeds",
+        "3",
+        "--chunk-rows",
+        "2",
+        "--out",
+        str(out),
+        "-q",
+        cwd=REPO,
+    )
+    assert proc.returncode == 0, proc.stderr
+    run = load_run(out)
+    got = {
+        "state": digest(run.state),
+        "metrics": digest(run.metrics._asdict()),
+        "summary": _summary_digest(proc.stdout),
+    }
+    assert got == PINNED_CLI
+
+
+PINNED_COMPARE = "69a9dc70fb61324c5f432a5d"
+
+
+@pytest.mark.slow
+def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
+    out = tmp_path / "compare"
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--no-cache", "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((out / "results.json").read_text())
+    text = json.dumps(doc["presets"], sort_keys=True)
+    assert hashlib.sha256(text.encode()).hexdigest()[:24] == PINNED_COMPARE
