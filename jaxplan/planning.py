@@ -1,14 +1,15 @@
-"""Exact planning oracles on a map: BFS shortest paths, value iteration, greedy rollouts.
+"""Exact planning oracles on a map: BFS shortest paths, value iteration, walks of a policy.
 
 All functions are pure and jittable, take the map through ``EnvParams`` and share the env's
 one-step rule (``jaxplan.env.dynamics``), so their semantics match the env exactly (without
-the time limit).
+the time limit). ``bfs_distances`` lives with the env (``jaxplan.env.bfs``) and is re-exported
+here. Every walk (greedy, random, rendered) is one ``rollout``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -16,42 +17,25 @@ import jax.numpy as jnp
 
 from jaxplan.env import constants as C
 from jaxplan.env import dynamics
+from jaxplan.env.bfs import UNREACHABLE, bfs_distances
 from jaxplan.env.types import EnvParams
 
-UNREACHABLE = -1  # distance of cells with no path to the goal (walls and hazards included)
-
-
-def _shift(x: chex.Array, d_row: int, d_col: int, fill) -> chex.Array:
-    """``out[r, c] = x[r + d_row, c + d_col]``, ``fill`` where that is off the grid."""
-    h, w = x.shape
-    padded = jnp.pad(x, 1, constant_values=fill)
-    return padded[1 + d_row : 1 + d_row + h, 1 + d_col : 1 + d_col + w]
-
-
-def bfs_distances(params: EnvParams) -> chex.Array:
-    """Shortest number of moves from every cell to the goal: (H, W) int32.
-
-    Walls and hazards are impassable; ``UNREACHABLE`` (-1) marks cells with no path and
-    the walls and hazards themselves. The goal has distance 0.
-    """
-    cells = params.cells
-    h, w = cells.shape
-    inf = jnp.int32(h * w + 1)
-    passable = (cells == C.EMPTY) | (cells == C.GOAL)
-    rr, cc = jnp.meshgrid(jnp.arange(h), jnp.arange(w), indexing="ij")
-    is_goal = (rr == params.goal[0]) & (cc == params.goal[1])
-    dist0 = jnp.where(is_goal, 0, inf).astype(jnp.int32)
-
-    def relax(carry):
-        dist, _ = carry
-        nearest = dist
-        for d_row, d_col in C.MOVES:
-            nearest = jnp.minimum(nearest, _shift(dist, int(d_row), int(d_col), inf) + 1)
-        new = jnp.where(passable & ~is_goal, jnp.minimum(nearest, inf), dist)
-        return new, jnp.any(new != dist)
-
-    dist, _ = jax.lax.while_loop(lambda c: c[1], relax, (dist0, jnp.array(True)))
-    return jnp.where(dist >= inf, UNREACHABLE, dist)
+__all__ = [
+    "UNREACHABLE",
+    "Evaluation",
+    "Path",
+    "Rollout",
+    "ValueIteration",
+    "bfs_distances",
+    "evaluate_policy",
+    "greedy_rollout",
+    "nonterminal_mask",
+    "random_rollout",
+    "rollout",
+    "shortest_path",
+    "transition_table",
+    "value_iteration",
+]
 
 
 class Path(NamedTuple):
@@ -137,13 +121,51 @@ def value_iteration(
 
 
 class Rollout(NamedTuple):
-    """A greedy walk from one start cell."""
+    """A walk from one start cell."""
 
     reached_goal: chex.Array  # () bool
     hit_hazard: chex.Array  # () bool
     length: chex.Array  # () int32, moves until termination (``max_steps`` if none)
     path: chex.Array  # (max_steps + 1, 2) int32; positions after termination repeat the last
     ret: chex.Array  # () float32, undiscounted return
+
+
+def rollout(
+    act: Callable[[chex.Array, Any], chex.Array],
+    params: EnvParams,
+    start: chex.Array | None = None,
+    max_steps: int | None = None,
+    noise: Any = None,
+) -> Rollout:
+    """Walk with ``act(pos (2,), u) -> action ()`` from ``start`` (default ``params.start``)
+    until termination or ``max_steps`` moves (default H*W), with the env's one-step rule.
+
+    ``noise`` (a pytree with leading axis ``max_steps``, e.g. keys) gives each step its ``u``;
+    without it ``u`` is None. The one walk behind ``greedy_rollout``, ``random_rollout``, the
+    evaluation and the rendered paths.
+    """
+    h, w = params.cells.shape
+    max_steps = h * w if max_steps is None else int(max_steps)
+    start = params.start if start is None else jnp.asarray(start, jnp.int32)
+
+    def step(carry, u):
+        pos, done, goal, hazard, length, ret = carry
+        out = dynamics.outcome(params, pos, act(pos, u))
+        live = ~done
+        pos = jnp.where(live, out.pos, pos)
+        carry = (
+            pos,
+            done | out.terminated,
+            goal | (live & out.reached_goal),
+            hazard | (live & out.hit_hazard),
+            length + live.astype(jnp.int32),
+            ret + jnp.where(live, out.reward, 0.0),
+        )
+        return carry, pos
+
+    init = (start, jnp.array(False), jnp.array(False), jnp.array(False), jnp.array(0, jnp.int32), jnp.float32(0))
+    (_, _, goal, hazard, length, ret), rest = jax.lax.scan(step, init, noise, length=max_steps)
+    return Rollout(goal, hazard, length, jnp.concatenate([start[None], rest]), ret)
 
 
 def greedy_rollout(
@@ -158,36 +180,31 @@ def greedy_rollout(
     int, or a function ``pos (2,) -> action ()``. A deterministic policy that has not
     terminated after H*W moves never will, so ``max_steps`` defaults to H*W.
     """
-    h, w = params.cells.shape
-    max_steps = h * w if max_steps is None else int(max_steps)
     if callable(policy):
-        act = policy
+        fn = policy
+
+        def act(pos, _):
+            return fn(pos)
     else:
         table = jnp.argmax(policy, axis=-1) if policy.ndim == 3 else policy
 
-        def act(pos):
+        def act(pos, _):
             return table[pos[0], pos[1]]
 
-    start = params.start if start is None else jnp.asarray(start, jnp.int32)
+    return rollout(act, params, start, max_steps)
 
-    def step(carry, _):
-        pos, done, goal, hazard, length, ret = carry
-        out = dynamics.outcome(params, pos, act(pos))
-        live = ~done
-        pos = jnp.where(live, out.pos, pos)
-        carry = (
-            pos,
-            done | out.terminated,
-            goal | (live & out.reached_goal),
-            hazard | (live & out.hit_hazard),
-            length + live.astype(jnp.int32),
-            ret + jnp.where(live, out.reward, 0.0),
-        )
-        return carry, pos
 
-    init = (start, jnp.array(False), jnp.array(False), jnp.array(False), jnp.array(0, jnp.int32), jnp.float32(0))
-    (_, _, goal, hazard, length, ret), rest = jax.lax.scan(step, init, None, length=max_steps)
-    return Rollout(goal, hazard, length, jnp.concatenate([start[None], rest]), ret)
+def random_rollout(
+    key: chex.PRNGKey, params: EnvParams, start: chex.Array | None = None, max_steps: int | None = None
+) -> Rollout:
+    """A uniformly random walk (one key per step, split from ``key``), as ``rollout``."""
+    h, w = params.cells.shape
+    max_steps = h * w if max_steps is None else int(max_steps)
+
+    def act(pos, k):
+        return jax.random.randint(k, (), 0, C.NUM_ACTIONS)
+
+    return rollout(act, params, start, max_steps, noise=jax.random.split(key, max_steps))
 
 
 class Evaluation(NamedTuple):

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from jaxplan import planning
 from jaxplan.env import PRESETS, GridWorld, make_env_params, make_params, random_params
 from jaxplan.env import constants as C
+from jaxplan.env.bfs import bfs_distances_host
 
 bfs = jax.jit(planning.bfs_distances)
 path_of = jax.jit(planning.shortest_path)
@@ -61,6 +62,9 @@ def test_bfs_distances__agree_with_brute_force_bfs(layout):
     np.testing.assert_array_equal(dist, ref.distances_to_goal(cells, goal))
     # The start's distance is defined iff the validator would accept the map.
     assert (dist[start] >= 0) == ref.path_exists(cells, start, goal)
+    # The same relaxation rule run in numpy (map validation, before JAX starts) agrees exactly.
+    host = bfs_distances_host(cells, goal)
+    assert host.dtype == np.int32 and np.array_equal(host, dist)
 
 
 @pytest.mark.parametrize("name", list(PRESETS))
@@ -236,3 +240,22 @@ def test_oracles__vmap_over_a_batch_of_random_maps():
         cells, goal = np.asarray(batch.cells[i]), tuple(np.asarray(batch.goal[i]))
         np.testing.assert_array_equal(dist[i], ref.distances_to_goal(cells, goal))
         np.testing.assert_allclose(vi.v[i], ref.value_iteration(cells, 0.9)[1], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- the one rollout
+
+
+def test_random_rollout__is_the_rollout_of_uniform_actions_from_the_given_keys():
+    params = make_params("paper-5x5")
+    key = jax.random.key(3)
+    walk = planning.random_rollout(key, params, max_steps=40)
+    actions = [int(jax.random.randint(k, (), 0, 4)) for k in jax.random.split(key, 40)]
+    table_walk = planning.rollout(lambda pos, a: a, params, max_steps=40, noise=jnp.asarray(actions, jnp.int32))
+    for a, b in zip(walk, table_walk, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # The walk follows the env's own rule step by step, until it ends.
+    pos = tuple(params.start.tolist())
+    for t, a in enumerate(actions[: int(walk.length)]):
+        pos = ref.transition(np.asarray(params.cells), pos, a)[0]
+        assert tuple(np.asarray(walk.path[t + 1]).tolist()) == pos
+    assert bool(walk.reached_goal) or bool(walk.hit_hazard) or int(walk.length) == 40

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.env import constants as C
+from jaxplan.env.bfs import bfs_distances
 from jaxplan.env.types import EnvParams, make_env_params
 
 SPLITS = ("all", "train", "test")
@@ -94,8 +95,6 @@ def random_params(
     ``split`` is ``"all"`` (any start/goal pair), ``"train"`` (never a pair reserved by
     ``held_out_pair``) or ``"test"`` (only reserved pairs): train and test maps are disjoint.
     """
-    from jaxplan.planning import bfs_distances  # the oracle lives outside the env package
-
     h, w = shape
     if h * w < 2:
         raise ValueError(f"shape: {shape} has fewer than 2 cells; rule: room for a start and a goal")

@@ -143,7 +143,7 @@ _REWARD_FIELDS = ("reward_goal", "reward_hazard", "reward_step", "reward_bump")
 def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> list[str]:
     """Problems of the non-map settings: time limit, observation mode, rewards."""
     problems = []
-    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or not 0 < max_steps < 2**31:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or not 0 < int(max_steps) < 2**31:
         problems.append(
             f"max_steps: {max_steps!r} is not a positive integer; rule: the time limit is >= 1 step"
             " (and fits in int32); fix: e.g. max_steps=100"
@@ -173,7 +173,7 @@ def make_params(map: str | GridMap = "paper-5x5", max_steps: int = 100, **reward
     ``reward_step=0``, ``reward_bump=0``. Every problem is raised in one ``ValueError``.
     """
     grid_map, problems = check_settings(map, max_steps, None, **rewards)
-    if problems:
+    if problems or grid_map is None:
         raise ValueError(format_problems(problems))
     return make_env_params(grid_map.cells, grid_map.start, grid_map.goal, max_steps, **rewards)
 

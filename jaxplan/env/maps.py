@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import textwrap
-from collections import deque
 
 import numpy as np
 
 from jaxplan.env import constants as C
+from jaxplan.env.bfs import UNREACHABLE, bfs_distances_host
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,27 +130,6 @@ def preset_names() -> tuple[str, ...]:
 # --------------------------------------------------------------------------- parsing
 
 
-def bfs_reachable(cells: np.ndarray, start: tuple[int, int]) -> np.ndarray:
-    """Plain-Python BFS: (H, W) bool mask of cells reachable from ``start``.
-
-    Walls and hazards are never entered (a hazard ends the episode); the goal is entered.
-    """
-    h, w = cells.shape
-    seen = np.zeros((h, w), dtype=bool)
-    seen[start] = True
-    queue = deque([start])
-    while queue:
-        r, c = queue.popleft()
-        if cells[r, c] == C.GOAL:
-            continue
-        for dr, dc in C.MOVES:
-            nr, nc = r + int(dr), c + int(dc)
-            if 0 <= nr < h and 0 <= nc < w and not seen[nr, nc] and cells[nr, nc] in (C.EMPTY, C.GOAL):
-                seen[nr, nc] = True
-                queue.append((nr, nc))
-    return seen
-
-
 def layout_problems(cells: np.ndarray, start, goal) -> list[str]:
     """Every rule a layout (cells, start, goal) breaks, as messages naming field, value, rule, fix."""
     problems = []
@@ -184,10 +163,10 @@ def layout_problems(cells: np.ndarray, start, goal) -> list[str]:
         kind = {C.WALL: "a wall", C.HAZARD: "a hazard", C.GOAL: "the goal"}.get(int(cells[start]), "?")
         problems.append(f"start: {start} is on {kind}; rule: the start must be an empty cell; fix: move 'S'")
     if not problems:
-        reached = bfs_reachable(cells, start)
-        if not reached[goal]:
+        dist = bfs_distances_host(cells, start)  # moves are reversible: distances from the start
+        if dist[goal] == UNREACHABLE:
             problems.append(
-                f"map: goal {goal} is unreachable from start {start} (BFS reached {int(reached.sum())}"
+                f"map: goal {goal} is unreachable from start {start} (BFS reached {int((dist >= 0).sum())}"
                 f" of {h * w} cells; walls and hazards block); rule: a path must exist;"
                 " fix: open a wall or move a hazard"
             )
@@ -293,6 +272,6 @@ def check_map(map_or_name: str | GridMap) -> tuple[GridMap | None, list[str]]:
 def get_map(map_or_name: str | GridMap) -> GridMap:
     """A validated ``GridMap`` from a preset name, an ASCII string or a ``GridMap``."""
     grid_map, problems = check_map(map_or_name)
-    if problems:
+    if problems or grid_map is None:
         raise ValueError(format_problems(problems))
     return grid_map

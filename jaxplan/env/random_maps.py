@@ -7,7 +7,7 @@ parameters describe the map distribution. Same gymnax 1.x contract as ``GridWorl
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import chex
 import jax
@@ -91,6 +91,10 @@ class RandomMapState:
     pool: EnvParams | None  # (P, ...) pre-drawn maps for the next resets (None: draw per reset)
     pool_next: chex.Array  # () int32, index of the pool map the next reset takes
 
+    if TYPE_CHECKING:  # flax.struct adds ``replace``; declared for the type checker
+
+        def replace(self, **changes: Any) -> RandomMapState: ...
+
 
 class RandomMapGridWorld:
     """``GridWorld`` dynamics on a new random reachable map (``random_params``) every episode.
@@ -122,7 +126,7 @@ class RandomMapGridWorld:
             raise ValueError(f"obs_mode: {obs_mode!r} is unknown; rule: one of {C.OBS_MODES}")
         if split not in SPLITS:
             raise ValueError(f"split: {split!r} is unknown; rule: one of {', '.join(SPLITS)}")
-        self.shape = tuple(shape)
+        self.shape: tuple[int, int] = (int(shape[0]), int(shape[1]))
         self.obs_mode = obs_mode
         self.split = split
         self.max_tries = max_tries
@@ -172,6 +176,8 @@ class RandomMapGridWorld:
 
     def sample_pool(self, key: chex.PRNGKey, params: MapDistribution) -> EnvParams:
         """``pool_size`` maps drawn together: each field gets a leading (P,) axis."""
+        if self.pool_size is None:
+            raise ValueError("pool_size: None; rule: sample_pool needs an env made with a pool_size")
         return jax.vmap(lambda k: self.sample_layout(k, params))(jax.random.split(key, self.pool_size))
 
     def refill(self, key: chex.PRNGKey, state: RandomMapState, params: MapDistribution) -> RandomMapState:
