@@ -20,9 +20,10 @@ test: $(STAMP)  ## the whole suite, slow learning tests included
 test-fast: $(STAMP)  ## the default fast suite
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"
 
-lint: $(STAMP)
+lint: $(STAMP)  ## ruff (lint and format) and mypy over the core
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .

@@ -1,14 +1,9 @@
-"""``make sweep``: the multi-seed sweep runner (see ``jaxplan/sweep.py`` for the options).
-
-python experiments/sweep.py --algorithms dqn,double --maps paper-5x5,random-8x8 --seeds 32
-"""
+"""``make sweep``: ``jaxplan.experiments.sweep`` as a script (``--help`` lists its options)."""
 
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a fresh clone too
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runs from a fresh clone too
+from jaxplan.experiments.sweep import main  # noqa: E402
 
-from jaxplan.sweep import main  # noqa: E402
-
-if __name__ == "__main__":
-    sys.exit(main())
+sys.exit(main())

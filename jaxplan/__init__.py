@@ -7,12 +7,13 @@ from the learners; the trainer API below is loaded lazily on first use.
 __version__ = "0.1.0"
 
 _LAZY = {
-    "Config": "jaxplan.agents.config",
-    "preset": "jaxplan.agents.config",
-    "make_train": "jaxplan.trainer",
-    "train": "jaxplan.trainer",
-    "TrainResult": "jaxplan.trainer",
-    "evaluate": "jaxplan.trainer",
+    "Config": "jaxplan.config",
+    "preset": "jaxplan.config",
+    "HyperParams": "jaxplan.config",
+    "make_train": "jaxplan.training.loop",
+    "train": "jaxplan.training.driver",
+    "TrainResult": "jaxplan.training.state",
+    "evaluate": ("jaxplan.training.evaluation", "evaluate_result"),
 }
 
 __all__ = ["__version__", *_LAZY]
@@ -22,5 +23,6 @@ def __getattr__(name):
     if name in _LAZY:
         import importlib
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        module, attr = _LAZY[name] if isinstance(_LAZY[name], tuple) else (_LAZY[name], name)
+        return getattr(importlib.import_module(module), attr)
     raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")

@@ -1,12 +1,13 @@
-"""The ``jaxplan`` command line: train, evaluate, compare, sweep, render, view, presets.
+"""The ``jaxplan`` command line: argument parsing and dispatch.
 
 Examples::
 
     jaxplan train --algorithm dqn --preset paper --map paper-5x5 --seeds 8 --out runs/dqn
-    jaxplan train --set lr=3e-4 --set hidden=64,64 --set total_steps=50000
+    jaxplan train --set lr=3e-4 --set hidden=64,64 --set total_steps=50000 --logdir runs/tb
     jaxplan train --config my.json --resume --out runs/long
     jaxplan train --resume --out runs/dqn          # continue (or re-summarise) a run
     jaxplan evaluate runs/dqn --map tutorial-4x4   # needs a map of the model's shape
+    jaxplan compare --quick                        # the paper comparison, in this process
     jaxplan presets
 
 Errors in what was asked for (an unknown ``--set`` key, a value of the wrong type, a value
@@ -17,34 +18,23 @@ status 2. JAX is imported only by the commands that need it, so ``--help`` is in
 from __future__ import annotations
 
 import argparse
-import difflib
-import importlib
 import json
-import subprocess
+import os
 import sys
 import time
-import typing
 from pathlib import Path
 
+from jaxplan.errors import UsageError, one_line
+
 PROG = "jaxplan"
-REPO_ROOT = Path(__file__).resolve().parents[1]
-COMPARE_SCRIPT = REPO_ROOT / "experiments" / "compare.py"
 
 
-class CLIError(Exception):
+class CLIError(UsageError):
     """A one-line user error (exit status ``code``)."""
 
     def __init__(self, message: str, code: int = 2):
-        super().__init__(message)
+        super().__init__(one_line(message))
         self.code = code
-
-
-def _one_line(message: str) -> str:
-    """Collapse a (maybe multi-problem) message into one line."""
-    lines = [line.strip().removeprefix("- ").strip() for line in str(message).splitlines() if line.strip()]
-    if len(lines) > 1 and lines[0].endswith("problems:"):
-        lines = lines[1:]
-    return " | ".join(lines)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,129 +47,14 @@ class _Parser(argparse.ArgumentParser):
 # --------------------------------------------------------------------------- config building
 
 
-def _field_types() -> dict[str, typing.Any]:
-    from jaxplan.agents.config import Config
+def build_config(algorithm=None, preset_name=None, map_name=None, config_file=None, sets=None):
+    """``jaxplan.config.build`` with its errors as one-line ``CLIError``s."""
+    from jaxplan.config import build
 
-    return typing.get_type_hints(Config)
-
-
-def parse_value(key: str, text: str, kind) -> typing.Any:
-    """``text`` as a value of the Config field type ``kind`` (int, float, str, bool, tuple of ints)."""
-    origin = typing.get_origin(kind)
-    text = text.strip()
-    if kind is bool:
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise CLIError(f"{key}: {text!r} is not a boolean; rule: true or false")
-    if kind is int:
-        try:
-            return int(text)
-        except ValueError:
-            pass
-        try:
-            value = float(text)
-        except ValueError:
-            raise CLIError(f"{key}: {text!r} is not an integer; e.g. --set {key}=1000") from None
-        if not value.is_integer():
-            raise CLIError(f"{key}: {text!r} is not an integer; e.g. --set {key}={int(value)}")
-        return int(value)
-    if kind is float:
-        try:
-            return float(text)
-        except ValueError:
-            raise CLIError(f"{key}: {text!r} is not a number; e.g. --set {key}=3e-4") from None
-    if origin is tuple:
-        inner = text.strip("()[] ")
-        if inner.lower() in ("", "none"):
-            return ()
-        try:
-            return tuple(int(part) for part in inner.replace(" ", ",").split(",") if part)
-        except ValueError:
-            raise CLIError(f"{key}: {text!r} is not a list of integers; e.g. --set {key}=64,64") from None
-    return text
-
-
-def parse_sets(items: list[str]) -> dict[str, typing.Any]:
-    """``['lr=3e-4', 'hidden=64,64']`` -> typed overrides; unknown keys and bad values raise ``CLIError``."""
-    types = _field_types()
-    out: dict[str, typing.Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise CLIError(f"--set: {item!r} is not key=value; e.g. --set lr=3e-4")
-        _check_key(key, types)
-        out[key] = parse_value(key, text, types[key])
-    return out
-
-
-def _check_key(key: str, types: dict) -> None:
-    if key not in types:
-        close = difflib.get_close_matches(key, list(types), n=1)
-        hint = f"; did you mean {close[0]}?" if close else ""
-        raise CLIError(f"{key}: unknown config key{hint} (keys: {', '.join(types)})")
-
-
-def _read_config_file(path: str) -> dict:
-    p = Path(path)
     try:
-        text = p.read_text()
-    except OSError as e:
-        raise CLIError(f"config: cannot read {path!r} ({e.strerror or e})") from None
-    try:
-        if p.suffix.lower() == ".toml":
-            try:
-                import tomllib
-            except ModuleNotFoundError:  # Python 3.10
-                raise CLIError("config: TOML needs Python 3.11+; use a JSON file") from None
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
+        return build(algorithm, preset_name, map_name, config_file, sets)
     except (ValueError, TypeError) as e:
-        raise CLIError(f"config: {path!r} is not valid {p.suffix.lstrip('.').upper() or 'JSON'} ({e})") from None
-    if isinstance(data, dict) and isinstance(data.get("config"), dict):  # a run's config.json
-        data = data["config"]
-    if not isinstance(data, dict):
-        raise CLIError(f"config: {path!r} must hold an object of config fields")
-    types = _field_types()
-    out = {}
-    for key, value in data.items():
-        _check_key(key, types)
-        kind = types[key]
-        if typing.get_origin(kind) is tuple and isinstance(value, list):
-            value = tuple(value)
-        elif isinstance(value, str) and kind is not str:  # "3e-4", "64,64" in a file: typed like --set
-            value = parse_value(key, value, kind)
-        out[key] = value
-    return out
-
-
-def build_config(
-    algorithm: str | None = None,
-    preset_name: str | None = None,
-    map_name: str | None = None,
-    config_file: str | None = None,
-    sets: list[str] | None = None,
-):
-    """A ``Config``: the preset (default ``default``) for the algorithm, then the file's fields,
-    then ``--map``, then ``--set`` overrides. Problems raise one-line ``CLIError``."""
-    from jaxplan.agents.config import preset
-
-    fields = _read_config_file(config_file) if config_file else {}
-    file_algorithm = fields.pop("algorithm", None)
-    overrides = dict(fields)
-    if map_name is not None:
-        overrides["map"] = map_name
-    overrides.update(parse_sets(sets or []))
-    set_algorithm = overrides.pop("algorithm", None)
-    algorithm = set_algorithm or algorithm or file_algorithm or "double_dueling"
-    try:
-        return preset(algorithm, preset_name or "default", **overrides)
-    except (ValueError, TypeError) as e:
-        raise CLIError(_one_line(str(e))) from None
+        raise CLIError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- train
@@ -249,16 +124,19 @@ def cmd_train(args) -> int:
     seeds = 8 if seeds is None else seeds
     seed = 0 if seed is None else seed
 
-    from jaxplan import checkpoint
+    from jaxplan.training import checkpoint, runtime
+    from jaxplan.training.driver import train
+    from jaxplan.training.loggers import CSVLogger, ProgressLogger, TensorBoardLogger
 
-    out = args.out
-    if out is None:
-        digest = checkpoint.spec_hash(checkpoint.run_spec(config, seeds, seed))[:8]
-        out = str(Path("runs") / f"{config.algorithm}-{_map_label(config)}-{digest}")
+    devices = args.devices or (int(os.environ[runtime.ENV_VAR]) if os.environ.get(runtime.ENV_VAR) else None)
+    if devices:
+        runtime.use_cpu_devices(devices)  # before JAX starts: one XLA device per core shards the seeds
+    spec = checkpoint.run_spec(config, seeds, seed)
+    out = args.out or str(Path("runs") / f"{config.algorithm}-{_map_label(config)}-{checkpoint.spec_hash(spec)[:8]}")
     try:
-        checkpoint.check_out_dir(out, checkpoint.run_spec(config, seeds, seed), args.resume)
+        checkpoint.prepare_out_dir(out, spec, args.resume)  # refuse a used or different run before compiling
     except checkpoint.CheckpointError as e:
-        raise CLIError(_one_line(str(e))) from None
+        raise CLIError(str(e)) from None
     steps = config.learning_starts + config.num_rows * config.log_every
     if not args.quiet:
         print(
@@ -266,34 +144,20 @@ def cmd_train(args) -> int:
             f" ({config.num_rows} rows) -> {out}",
             file=sys.stderr,
         )
+    loggers = [] if args.quiet else [ProgressLogger("  train")]
+    if args.logdir:
+        loggers += [TensorBoardLogger(args.logdir), CSVLogger(Path(args.logdir) / "metrics.csv")]
     t0 = time.perf_counter()
-
-    def progress(p):
-        if args.quiet:
-            return
-        import numpy as np
-
-        if p.rows_done - p.metrics.loss.shape[1] == p.resumed_from and p.resumed_from:
-            print(f"  resumed from row {p.resumed_from}", file=sys.stderr)
-        loss = np.nanmean(p.metrics.loss[:, -1])
-        opt = int(np.asarray(p.metrics.greedy_optimal[:, -1]).sum())
-        print(
-            f"  row {p.rows_done}/{p.num_rows}  env steps {config.learning_starts + p.rows_done * config.log_every}"
-            f"  loss {loss:.4g}  greedy optimal {opt}/{seeds}  [{time.perf_counter() - t0:.1f} s]",
-            file=sys.stderr,
-        )
-
     try:
-        result = checkpoint.train_chunked(
-            config, seeds, seed, out_dir=out, chunk_rows=args.chunk_rows, resume=args.resume, callback=progress
+        result = train(
+            config, seeds, seed, out_dir=out, chunk_rows=args.chunk_rows, resume=args.resume, loggers=loggers
         )
     except checkpoint.CheckpointError as e:
-        raise CLIError(_one_line(str(e))) from None
+        raise CLIError(str(e)) from None
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with: {PROG} train --resume --out {out}", file=sys.stderr)
         return 130
-    elapsed = time.perf_counter() - t0
-    print(train_summary(config, result, seeds, out, elapsed))
+    print(train_summary(config, result, seeds, out, time.perf_counter() - t0))
     return 0
 
 
@@ -318,37 +182,39 @@ def train_summary(config, result, seeds: int, out: str | None = None, elapsed: f
         f"  episode success (last row)   {_fmt(m.success_rate[:, -1], 3)}",
     ]
     if out is not None:
-        lines.append(f"  saved {out}/model.msgpack, config.json, checkpoints/")
+        lines.append(f"  saved {out}/model.msgpack, config.json, metrics.csv, checkpoints/")
         lines.append(f"  next: {PROG} evaluate {out}")
     return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- evaluate
 
+EVALUATION_COLUMNS = (  # (Evaluation field, title, width)
+    ("success", "success", 7),
+    ("optimal", "optimal", 7),
+    ("hit_hazard", "hazard", 6),
+    ("length", "length", 6),
+    ("length_ratio", "ratio", 5),
+    ("success_all", "success_all", 11),
+    ("optimal_all", "optimal_all", 11),
+    ("hazard_all", "hazard_all", 10),
+)
+
 
 def cmd_evaluate(args) -> int:
     import numpy as np
 
-    from jaxplan import checkpoint
     from jaxplan.env import make_params
+    from jaxplan.training import checkpoint, evaluation
 
     try:
         run = checkpoint.load_run(args.model)
-    except checkpoint.CheckpointError as e:
-        raise CLIError(_one_line(str(e))) from None
-    config, state = run.config, run.state
-    env_params = None
-    label = _map_label(config)
-    if args.map is not None:
-        try:
-            env_params = make_params(args.map, config.max_steps)
-        except ValueError as e:
-            raise CLIError(_one_line(str(e))) from None
-        label = args.map if "\n" not in args.map else "custom"
-    try:
-        ev, _ = checkpoint.evaluate_model(config, state, env_params)
-    except checkpoint.CheckpointError as e:
-        raise CLIError(_one_line(str(e))) from None
+        config, state = run.config, run.state
+        env_params = None if args.map is None else make_params(args.map, config.max_steps)
+        ev, _ = evaluation.evaluate(config, state, env_params)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    label = _map_label(config) if args.map is None else (args.map if "\n" not in args.map else "custom")
     ev = {k: np.asarray(v) for k, v in ev._asdict().items()}
     seeds = ev["success"].shape[0]
     steps = int(np.asarray(state.env_steps)[0])
@@ -359,21 +225,11 @@ def cmd_evaluate(args) -> int:
     print(f"greedy policy on {label}:")
     if config.random_maps and args.map is None:
         print("  (each value: the mean over the config's held-out validation maps)")
-    columns = [
-        ("success", "success", 7),
-        ("optimal", "optimal", 7),
-        ("hit_hazard", "hazard", 6),
-        ("length", "length", 6),
-        ("length_ratio", "ratio", 5),
-        ("success_all", "success_all", 11),
-        ("optimal_all", "optimal_all", 11),
-        ("hazard_all", "hazard_all", 10),
-    ]
-    print(" seed" + "".join(f"  {title:>{width}}" for _, title, width in columns))
+    print(" seed" + "".join(f"  {title:>{width}}" for _, title, width in EVALUATION_COLUMNS))
     for i in range(seeds):
-        print(f" {i:4d}" + "".join(f"  {_cell(ev[name][i]):>{width}}" for name, _, width in columns))
-    means = {name: _column_mean(ev[name]) for name, _, _ in columns}
-    print(" mean" + "".join(f"  {means[name]:>{width}}" for name, _, width in columns))
+        print(f" {i:4d}" + "".join(f"  {_cell(ev[name][i]):>{width}}" for name, _, width in EVALUATION_COLUMNS))
+    means = {name: _column_mean(ev[name]) for name, _, _ in EVALUATION_COLUMNS}
+    print(" mean" + "".join(f"  {means[name]:>{width}}" for name, _, width in EVALUATION_COLUMNS))
     return 0
 
 
@@ -406,7 +262,7 @@ def _column_mean(values) -> str:
 
 
 def cmd_presets(args) -> int:
-    from jaxplan.agents.config import ALGORITHMS, ALIASES, PRESETS, field_names, preset
+    from jaxplan.config import ALGORITHMS, ALIASES, PRESETS, field_names, preset
     from jaxplan.env import PRESETS as MAPS
     from jaxplan.env import get_map
 
@@ -436,64 +292,106 @@ def cmd_presets(args) -> int:
     return 0
 
 
-# --------------------------------------------------------------------------- pass-through commands
+# --------------------------------------------------------------------------- render and view
 
 
-def run_compare(argv: list[str]) -> int:
-    """Run ``experiments/compare.py`` (from the source tree) with ``argv``."""
-    if not COMPARE_SCRIPT.is_file():
-        raise CLIError(f"compare: {COMPARE_SCRIPT} not found; it ships with the source tree (use a git checkout)", 1)
+def _scene(args):
+    from jaxplan.report import render
+
+    if args.model is not None:
+        if args.policy is not None:
+            raise ValueError("--policy: only without --model; rule: a model shows its own greedy policy")
+        return render.scene_for_model(args.model, args.seed_index, args.map)
+    return render.scene_for_policy(args.map or "paper-5x5", args.policy or "optimal", args.discount)
+
+
+def cmd_render(args) -> int:
+    from jaxplan.report import render
+
+    if args.out is None and args.gif is None:
+        raise CLIError("render: nothing to write; fix: give --out FILE.png and/or --gif FILE.gif")
+    if args.dpi <= 0 or args.fps <= 0 or args.cell_px < 4:
+        raise CLIError("render: --dpi, --fps: > 0 and --cell-px: >= 4")
     try:
-        return subprocess.call([sys.executable, str(COMPARE_SCRIPT), *argv])
-    except KeyboardInterrupt:
-        return 130
+        scene = _scene(args)
+        title = args.title or f"{scene.layout.name}, {scene.label}: {scene.walk.describe()}"
+        if args.out is not None:
+            written = render.render_map_png(
+                scene.layout, args.out, scene.q_table, scene.walk.positions, title=title, dpi=args.dpi
+            )
+            print(f"wrote {written}")
+        if args.gif is not None:
+            positions, moves = scene.walk.positions, scene.walk.moves
+            written = render.render_episode_gif(
+                scene.layout, positions, args.gif, fps=args.fps, cell_px=args.cell_px, length=moves
+            )
+            print(f"wrote {written} ({moves + 1} frames)")
+    except (ValueError, TypeError, OSError) as e:
+        raise CLIError(str(e)) from None
+    return 0
 
 
-def _module_main(module: str, attr: str, command: str):
+def cmd_view(args) -> int:
+    from jaxplan.report import viewer
+
+    if args.cell_px < 4:
+        raise CLIError(f"--cell-px: {args.cell_px}; rule: at least 4")
     try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name == module:
-            raise CLIError(f"{command}: {module} is not available in this install", 1) from None
-        raise CLIError(f"{command}: {module} needs a module that is not installed ({e.name})", 1) from None
-    fn = getattr(mod, attr, None)
-    if not callable(fn):
-        raise CLIError(f"{command}: {module}.{attr} does not exist yet", 1)
-    return fn
+        scene = _scene(args)
+        outcome = scene.walk.describe()
+        shown = viewer.view(
+            scene.layout,
+            scene.walk.positions,
+            delay_ms=args.delay_ms,
+            frames=args.frames,
+            once=args.once,
+            cell_px=args.cell_px,
+            title=f"jaxplan: {scene.layout.name}, {scene.label}",
+            status=outcome,
+            length=scene.walk.moves,
+        )
+    except (ValueError, TypeError, RuntimeError, OSError) as e:
+        raise CLIError(str(e)) from None
+    print(f"{PROG} view: showed {shown} frames of {scene.layout.name} ({scene.label}: {outcome})")
+    return 0
 
 
-def _call_main(fn, argv: list[str]) -> int:
-    try:
-        rc = fn(argv)
-    except SystemExit as e:
-        rc = e.code
-    except KeyboardInterrupt:
-        return 130
-    if rc is None:
-        return 0
-    return rc if isinstance(rc, int) else 1
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    src = p.add_argument_group("what to show")
+    src.add_argument("--model", metavar="DIR", help="a run folder written by 'jaxplan train'")
+    src.add_argument(
+        "--map",
+        metavar="NAME",
+        help="a preset map name or an ASCII map (default paper-5x5); with --model, another map of the same shape",
+    )
+    src.add_argument(
+        "--policy",
+        choices=("optimal", "shortest", "none"),
+        help="without --model: optimal (greedy on Q* by value iteration, the default), shortest (BFS path), none",
+    )
+    src.add_argument("--discount", type=float, default=0.9, help="discount of value iteration (default 0.9)")
+    src.add_argument("--seed-index", type=int, default=0, help="which seed of a multi-seed model (default 0)")
 
 
-def run_sweep(argv: list[str]) -> int:
-    """``jaxplan.sweep.main(argv)``."""
-    return _call_main(_module_main("jaxplan.sweep", "main", "sweep"), argv)
+# --------------------------------------------------------------------------- experiments (in process)
 
 
-def run_render(argv: list[str]) -> int:
-    """``jaxplan.render.main(argv)``."""
-    return _call_main(_module_main("jaxplan.render", "main", "render"), argv)
+def _experiment(name: str):
+    """``jaxplan.experiments.<name>.main`` with every argument after the command."""
+
+    def run(argv: list[str]) -> int:
+        import importlib
+
+        return importlib.import_module(f"jaxplan.experiments.{name}").main(argv)
+
+    return run
 
 
-def run_view(argv: list[str]) -> int:
-    """``jaxplan.render.view_main(argv)``."""
-    return _call_main(_module_main("jaxplan.render", "view_main", "view"), argv)
-
-
-PASSTHROUGH = {
-    "compare": (run_compare, "experiments/compare.py", "the paper comparison (DQN vs the improved DQN)"),
-    "sweep": (run_sweep, "jaxplan.sweep.main", "a multi-seed sweep over algorithms x maps x settings"),
-    "render": (run_render, "jaxplan.render.main", "PNG / GIF of a map, a greedy path and the learned Q"),
-    "view": (run_view, "jaxplan.render.view_main", "a live Tk window animating a trained agent"),
+EXPERIMENTS = {
+    "compare": "the paper comparison (DQN vs the improved DQN), as make compare",
+    "sweep": "a multi-seed sweep over algorithms x maps x settings, as make sweep",
+    "generalize": "one agent on random maps, scored on held-out maps, as make generalize",
+    "bench": "the benchmark, as make bench",
 }
 
 
@@ -506,8 +404,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Grid-world path planning with DQN, Double DQN and Dueling DQN in JAX.",
         epilog=f"'{PROG} COMMAND --help' describes each command.",
     )
-    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    from jaxplan import __version__
+
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
 
     p = sub.add_parser(
         "train",
@@ -532,9 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a config field, typed by the field (hidden as 64,64); repeatable",
     )
-    p.add_argument(
-        "-c", "--config", metavar="FILE", help="JSON (or TOML) file of config fields, or a run's config.json"
-    )
+    p.add_argument("-c", "--config", metavar="FILE", help="JSON or TOML file of config fields, or a run's config.json")
     p.add_argument("--seeds", type=_positive_int, help="independent seeds, vmapped (default 8)")
     p.add_argument("--seed", type=_int, help="base seed (default 0)")
     p.add_argument("-o", "--out", help="run folder (default runs/ALGORITHM-MAP-HASH)")
@@ -542,6 +440,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-rows", type=_positive_int, help="metrics rows per chunk / checkpoint (default: about 8 chunks)"
     )
     p.add_argument("--resume", action="store_true", help="continue from the newest good checkpoint in OUT")
+    p.add_argument("--logdir", help="also write TensorBoard event files (and metrics.csv) here")
+    p.add_argument(
+        "--devices", type=_positive_int, help="CPU devices to shard the seeds over (default $JAXPLAN_CPU_DEVICES or 1)"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=cmd_train)
 
@@ -560,39 +462,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--draw", action="store_true", help="draw every map")
     p.set_defaults(func=cmd_presets)
 
-    for name, (_, target, text) in PASSTHROUGH.items():
+    p = sub.add_parser(
+        "render",
+        help="PNG / GIF of a map, a greedy path and the learned Q",
+        description="Render a map with a policy's greedy path: a PNG with the Q heat map and arrows, and/or an"
+        " animated GIF of the episode.",
+    )
+    _add_scene_args(p)
+    out = p.add_argument_group("output")
+    out.add_argument("--out", metavar="FILE.png", help="write the PNG here")
+    out.add_argument("--gif", metavar="FILE.gif", help="write the episode's animated GIF here")
+    out.add_argument("--title", help="the PNG's title (default: map name and what the walk did)")
+    out.add_argument("--dpi", type=int, default=100, help="PNG resolution (default 100)")
+    out.add_argument("--fps", type=float, default=4.0, help="GIF frames per second (default 4)")
+    out.add_argument("--cell-px", type=int, default=32, help="GIF pixels per cell (default 32)")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser(
+        "view",
+        help="a live Tk window animating a trained agent",
+        description="A live Tk window animating a policy's greedy walk on its map (space pauses, q closes).",
+    )
+    _add_scene_args(p)
+    win = p.add_argument_group("window")
+    win.add_argument("--delay-ms", type=int, default=300, help="milliseconds between frames (default 300)")
+    win.add_argument("--frames", type=int, help="close after this many frames (default: run until closed)")
+    win.add_argument("--once", action="store_true", help="close after showing the episode once")
+    win.add_argument("--cell-px", type=int, default=48, help="pixels per cell (default 48)")
+    p.set_defaults(func=cmd_view)
+
+    for name, text in EXPERIMENTS.items():
         p = sub.add_parser(
             name,
             help=text,
-            description=f"{text[0].upper()}{text[1:]}: runs {target} with every argument after '{name}'. "
-            f"'{PROG} {name} -- --help' shows its own options.",
+            description=f"{text[0].upper()}{text[1:]}: every argument after '{name}' goes to it;"
+            f" '{PROG} {name} -- --help' shows its own options.",
         )
-        p.add_argument("args", nargs=argparse.REMAINDER, help=f"arguments for {target}")
+        p.add_argument("args", nargs=argparse.REMAINDER, help="its arguments")
     return parser
-
-
-def _version() -> str:
-    try:
-        from jaxplan import __version__
-
-        return __version__
-    except ImportError:  # pragma: no cover
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        if argv and argv[0] in PASSTHROUGH and argv[1:] not in (["-h"], ["--help"]):
-            rest = argv[1:]
-            if rest[:1] == ["--"]:
-                rest = rest[1:]
-            return PASSTHROUGH[argv[0]][0](rest)
+        if argv and argv[0] in EXPERIMENTS and argv[1:] not in (["-h"], ["--help"]):
+            rest = argv[2:] if argv[1:2] == ["--"] else argv[1:]
+            return _experiment(argv[0])(rest)
         args = build_parser().parse_args(argv)
         return args.func(args)
     except CLIError as e:
-        print(f"{PROG}: error: {_one_line(str(e))}", file=sys.stderr)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
         return e.code
 
 

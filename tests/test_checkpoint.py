@@ -12,62 +12,32 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
 import pytest
+from helpers import TINY_PAPER, assert_bitwise, assert_same_result, subprocess_env
 
-from jaxplan import checkpoint
-from jaxplan.agents.config import Config, preset
-from jaxplan.checkpoint import CheckpointError, CheckpointWarning, train_chunked
+from jaxplan import train
+from jaxplan.config import Config
+from jaxplan.training import checkpoint, driver, evaluation
+from jaxplan.training.checkpoint import CheckpointError, CheckpointWarning
+from jaxplan.training.files import atomic_write
 
 pytestmark = pytest.mark.xdist_group("checkpoint")
 
-CFG = preset("dqn", "paper", map="tutorial-4x4", total_steps=200 + 6 * 200, log_every=200)
+CFG = TINY_PAPER  # 6 rows of 200 env steps
 SEEDS = 3
 CHUNK = 2
 REPO = Path(__file__).resolve().parents[1]
-
-
-def subprocess_env() -> dict:
-    """A persistent JAX compilation cache for child processes (shared with test_cli's, which
-    compiles the same tiny program); the test process itself compiles as usual."""
-    cache = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
-    return os.environ | {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-
-
-def _leaves(tree):
-    """(dtype, shape, bytes) of every leaf, typed keys as key data: a bitwise fingerprint."""
-    out = []
-    for x in jax.tree.leaves(checkpoint._keys_to_data(tree)):
-        a = np.asarray(x)
-        out.append((a.dtype.str, a.shape, a.tobytes()))
-    return out
-
-
-def assert_bitwise(a, b):
-    assert jax.tree.structure(checkpoint._keys_to_data(a)) == jax.tree.structure(checkpoint._keys_to_data(b))
-    la, lb = _leaves(a), _leaves(b)
-    bad = [i for i, (x, y) in enumerate(zip(la, lb, strict=True)) if x != y]
-    assert not bad, f"{len(bad)} of {len(la)} leaves differ"
-
-
-def assert_same_result(a, b):
-    assert_bitwise(a.state, b.state)
-    assert_bitwise(a.metrics, b.metrics)
-    assert_bitwise(a.evaluation, b.evaluation)
-    assert_bitwise(a.q_table, b.q_table)
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """An uninterrupted chunked run with checkpoints: (result, run folder)."""
     out = tmp_path_factory.mktemp("reference")
-    return train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK), out
+    return train(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK), out
 
 
 def _copy_run(src: Path, dst: Path) -> Path:
@@ -81,16 +51,16 @@ def _copy_run(src: Path, dst: Path) -> Path:
 KILL_SCRIPT = textwrap.dedent(
     """
     import json, sys, time
-    from jaxplan.agents.config import Config
-    from jaxplan.checkpoint import train_chunked
+    import jaxplan
+    from jaxplan.config import Config
 
     config = Config(**json.loads(sys.argv[2]))
 
-    def hold(progress):
-        if progress.rows_done >= 4:  # a long third chunk: the test kills the process here
+    def hold(chunk):
+        if chunk.rows_done >= 4:  # a long third chunk: the test kills the process here
             time.sleep(600)
 
-    train_chunked(config, int(sys.argv[3]), out_dir=sys.argv[1], chunk_rows=int(sys.argv[4]), callback=hold)
+    jaxplan.train(config, int(sys.argv[3]), out_dir=sys.argv[1], chunk_rows=int(sys.argv[4]), loggers=[hold])
     """
 )
 
@@ -127,10 +97,11 @@ def test_resume_after_kill_is_bitwise_equal_to_uninterrupted_run(tmp_path, reque
     assert [rows for rows, _, _ in checkpoint.checkpoint_paths(out / "checkpoints")] == [4, 2]
 
     seen = []
-    resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, callback=seen.append)
+    resumed = train(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, loggers=[seen.append])
     assert [p.resumed_from for p in seen] == [4] and seen[-1].rows_done == 6
     assert_same_result(resumed, reference_result)
-    config, state = checkpoint.load_model(out)
+    run = checkpoint.load_run(out)
+    config, state = run.config, run.state
     assert config == CFG
     assert_bitwise(state, reference_result.state)
 
@@ -165,7 +136,7 @@ def test_damaged_newest_checkpoint_is_skipped(reference, tmp_path, damage):
         (out / "checkpoints" / "ckpt_000006.json").write_text('{"rows_done": 6, "config_ha')
     seen = []
     with pytest.warns(CheckpointWarning, match="ckpt_000006"):
-        resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, callback=seen.append)
+        resumed = train(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True, loggers=[seen.append])
     assert [p.resumed_from for p in seen] == [4]
     assert_same_result(resumed, reference_result)
 
@@ -176,7 +147,7 @@ def test_every_checkpoint_damaged_starts_fresh_with_a_warning(reference, tmp_pat
     for _, payload, _ in checkpoint.checkpoint_paths(out / "checkpoints"):
         payload.write_bytes(b"")
     with pytest.warns(CheckpointWarning) as record:
-        resumed = train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True)
+        resumed = train(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK, resume=True)
     messages = [str(w.message) for w in record]
     assert len(messages) == 3
     assert "ckpt_000006" in messages[0] and "ckpt_000004" in messages[1] and "starting from scratch" in messages[2]
@@ -188,7 +159,7 @@ def test_payload_of_another_config_is_rejected_by_shape(reference):
     data = (out / checkpoint.MODEL_FILE).read_bytes()
     template = checkpoint.template_state(CFG.replace(hidden=(12,)), SEEDS)
     with pytest.raises(CheckpointError, match="expected"):
-        checkpoint._deserialize(data, template, "threefry2x32", SEEDS)
+        checkpoint.deserialize(data, template, "threefry2x32", SEEDS)
 
 
 # --------------------------------------------------------------------------- refusals
@@ -208,24 +179,24 @@ def test_resume_with_a_changed_run_is_refused(reference, tmp_path, kwargs, messa
     out = _copy_run(src, tmp_path / "run")
     args = dict(config=CFG, seeds=SEEDS, seed=0) | kwargs
     with pytest.raises(CheckpointError, match=message) as info:
-        train_chunked(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
+        train(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
     assert "\n" not in str(info.value) and "different run" in str(info.value)
     (out / checkpoint.CONFIG_FILE).unlink()  # the checkpoints' sidecars refuse it too
     with pytest.raises(CheckpointError, match=message):
-        train_chunked(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
+        train(**args, out_dir=out, chunk_rows=CHUNK, resume=True)
 
 
 def test_training_into_a_used_folder_without_resume_is_refused(reference):
     _, out = reference
     with pytest.raises(CheckpointError, match="already holds a run"):
-        train_chunked(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK)
+        train(CFG, SEEDS, out_dir=out, chunk_rows=CHUNK)
 
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="seeds"):
-        train_chunked(CFG, 0)
+        train(CFG, 0)
     with pytest.raises(ValueError, match="chunk_rows"):
-        train_chunked(CFG, 1, chunk_rows=0)
+        train(CFG, 1, chunk_rows=0)
 
 
 # --------------------------------------------------------------------------- models and files
@@ -233,43 +204,44 @@ def test_bad_arguments():
 
 def test_model_loads_back_and_evaluates(reference, tmp_path):
     reference_result, src = reference
-    config, state = checkpoint.load_model(src)
+    run = checkpoint.load_run(src)
+    config, state = run.config, run.state
     assert isinstance(config, Config) and config == CFG
     assert_bitwise(state, reference_result.state)
     run = checkpoint.load_run(src / checkpoint.MODEL_FILE)
     assert_bitwise(run.metrics, reference_result.metrics)
-    evaluation, q_table = checkpoint.evaluate_model(config, state)
-    assert_bitwise(evaluation, reference_result.evaluation)
+    evaluation_, q_table = evaluation.evaluate(config, state)
+    assert_bitwise(evaluation_, reference_result.evaluation)
     assert_bitwise(q_table, reference_result.q_table)
 
     out = _copy_run(src, tmp_path / "run")
     model = out / checkpoint.MODEL_FILE
     model.write_bytes(model.read_bytes()[:-10])
     with pytest.raises(CheckpointError, match="checksum"):
-        checkpoint.load_model(out)
+        checkpoint.load_run(out)
     with pytest.raises(CheckpointError, match="config.json"):
-        checkpoint.load_model(tmp_path)
+        checkpoint.load_run(tmp_path)
 
 
 def test_atomic_write_keeps_the_old_file_when_a_write_fails(tmp_path, monkeypatch):
     target = tmp_path / "f.bin"
-    checkpoint.atomic_write(target, b"old")
+    atomic_write(target, b"old")
 
     def broken_fsync(fd):
         raise OSError("disk full")
 
     monkeypatch.setattr(os, "fsync", broken_fsync)
     with pytest.raises(OSError, match="disk full"):
-        checkpoint.atomic_write(target, b"new")
+        atomic_write(target, b"new")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
 
 
 def test_default_chunk_rows():
-    assert checkpoint.default_chunk_rows(24) == 3
-    assert checkpoint.default_chunk_rows(100) == 20
-    assert checkpoint.default_chunk_rows(1) == 1
-    assert checkpoint.default_chunk_rows(97) == 13
+    assert driver.default_chunk_rows(24) == 3
+    assert driver.default_chunk_rows(100) == 20
+    assert driver.default_chunk_rows(1) == 1
+    assert driver.default_chunk_rows(97) == 13
 
 
 @pytest.mark.slow
@@ -277,13 +249,12 @@ def test_chunk_size_does_not_change_the_result(reference):
     """Measured: the scan bodies are the same programs, so any chunking (here 4 + a 2-row
     remainder, and no folder) gives the same bits."""
     reference_result, _ = reference
-    assert_same_result(train_chunked(CFG, SEEDS, chunk_rows=4), reference_result)
+    assert_same_result(train(CFG, SEEDS, chunk_rows=4), reference_result)
 
 
 @pytest.mark.slow
 def test_chunked_equals_one_shot_train(reference):
-    """``jaxplan.trainer.train`` (one fused program) and the chunked driver agree bitwise on CPU."""
-    from jaxplan.trainer import train
-
+    """The driver's one-shot program and its chunked programs agree bitwise on CPU (on a fixed
+    map; see ``jaxplan.training.driver``)."""
     reference_result, _ = reference
     assert_same_result(train(CFG, SEEDS), reference_result)

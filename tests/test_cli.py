@@ -6,37 +6,28 @@ JAX compilation cache shared with ``test_checkpoint``'s subprocess (same tiny pr
 """
 
 import json
-import os
 import subprocess
 import sys
-import tempfile
-import types
 from pathlib import Path
 
 import pytest
+from helpers import TINY_PAPER_ARGS, subprocess_env
 
 from jaxplan import cli
+from jaxplan.config import parse_sets
 
 pytestmark = pytest.mark.xdist_group("checkpoint")
 
 REPO = Path(__file__).resolve().parents[1]
-COMMANDS = ["train", "evaluate", "presets", "compare", "sweep", "render", "view"]
-TINY = ["-a", "dqn", "-p", "paper", "-m", "tutorial-4x4", "--set", "total_steps=1400", "log_every=200"]
-
-
-def _env() -> dict:
-    cache = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
-    return os.environ | {
-        "JAX_COMPILATION_CACHE_DIR": str(cache),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-    }
+COMMANDS = ["train", "evaluate", "presets", "compare", "sweep", "generalize", "bench", "render", "view"]
+TINY = TINY_PAPER_ARGS
 
 
 def jaxplan(*args, timeout=300) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "jaxplan.cli", *map(str, args)],
         cwd=REPO,
-        env=_env(),
+        env=subprocess_env(),
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -127,20 +118,25 @@ def test_multiple_config_problems_stay_on_one_line(capsys):
 # --------------------------------------------------------------------------- config building
 
 
-def test_parse_value_types():
-    assert cli.parse_value("total_steps", "1e4", int) == 10_000
-    assert cli.parse_value("total_steps", "10_000", int) == 10_000
-    assert cli.parse_value("lr", "3e-4", float) == 3e-4
-    assert cli.parse_value("hidden", "64,64", tuple[int, ...]) == (64, 64)
-    assert cli.parse_value("hidden", "(32, 16)", tuple[int, ...]) == (32, 16)
-    assert cli.parse_value("hidden", "", tuple[int, ...]) == ()
-    assert cli.parse_value("map", "paper-5x5", str) == "paper-5x5"
-    with pytest.raises(cli.CLIError, match="^lr: "):
-        cli.parse_value("lr", "fast", float)
+def test_parse_sets_types_values_by_their_config_field():
+    assert parse_sets(["total_steps=1e4", "lr=3e-4", "hidden=64,64", "map=paper-5x5"]) == {
+        "total_steps": 10_000,
+        "lr": 3e-4,
+        "hidden": (64, 64),
+        "map": "paper-5x5",
+    }
+    assert parse_sets(["total_steps=10_000", "hidden=(32, 16)", "eps_start=1"]) == {
+        "total_steps": 10_000,
+        "hidden": (32, 16),
+        "eps_start": 1.0,
+    }
+    assert parse_sets(["hidden="]) == {"hidden": ()}
+    with pytest.raises(ValueError, match="^lr: 'fast' is not a number"):
+        parse_sets(["lr=fast"])
 
 
 def test_build_config_layers_preset_file_map_and_sets(tmp_path):
-    from jaxplan.agents.config import preset
+    from jaxplan.config import preset
 
     spec = tmp_path / "c.json"
     spec.write_text(json.dumps({"algorithm": "double", "lr": 0.002, "hidden": [32], "batch_size": "16"}))
@@ -169,8 +165,11 @@ def test_presets_lists_maps_and_presets(capsys):
 
 def test_train_then_evaluate_end_to_end(tmp_path, capsys):
     out = tmp_path / "run"
-    proc = jaxplan("train", *TINY, "--seeds", 3, "--chunk-rows", 2, "--out", out)
+    proc = jaxplan("train", *TINY, "--seeds", 3, "--chunk-rows", 2, "--out", out, "--logdir", tmp_path / "tb")
     assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in (tmp_path / "tb").iterdir()} == {"mean", "seed_000", "seed_001", "seed_002", "metrics.csv"}
+    assert list((tmp_path / "tb" / "mean").glob("events.out.tfevents.*"))
+    assert (out / "metrics.csv").read_text().count("\n") == 1 + 3 * 6  # header, 3 seeds x 6 rows
     assert "greedy path from the start" in proc.stdout and "final loss" in proc.stdout
     assert "bias max_a Q - V* at start" in proc.stdout and "optimal" in proc.stdout
     assert len(proc.stdout.splitlines()) <= 24  # one screen
@@ -201,47 +200,22 @@ def test_train_then_evaluate_end_to_end(tmp_path, capsys):
     assert "greedy path from the start" in capsys.readouterr().out
 
 
-# --------------------------------------------------------------------------- pass-through commands
+# --------------------------------------------------------------------------- experiments in process
 
 
-def test_compare_runs_the_script_with_the_remaining_args(tmp_path, monkeypatch, capfd):
-    script = tmp_path / "compare.py"
-    script.write_text("import sys\nprint('ARGS', sys.argv[1:])\nsys.exit(3)\n")
-    monkeypatch.setattr(cli, "COMPARE_SCRIPT", script)
-    assert cli.main(["compare", "--quick", "--seeds", "2"]) == 3
-    assert "ARGS ['--quick', '--seeds', '2']" in capfd.readouterr().out
-    assert cli.main(["compare", "--", "--help"]) == 3
-    assert "ARGS ['--help']" in capfd.readouterr().out
-    monkeypatch.setattr(cli, "COMPARE_SCRIPT", tmp_path / "missing.py")
-    code = cli.main(["compare", "--quick"])
-    assert_one_line_error(capfd.readouterr().err, "compare: ", code, expected=1)
+@pytest.mark.parametrize("command", ["compare", "sweep", "generalize", "bench"])
+def test_experiment_commands_run_in_process_with_the_remaining_args(command, monkeypatch):
+    import importlib
 
-
-def test_compare_script_location():
-    assert REPO / "experiments" / "compare.py" == cli.COMPARE_SCRIPT
-
-
-@pytest.mark.parametrize(
-    ("command", "module", "attr"),
-    [("sweep", "jaxplan.sweep", "main"), ("render", "jaxplan.render", "main"), ("view", "jaxplan.render", "view_main")],
-)
-def test_module_commands_forward_their_args(command, module, attr, monkeypatch, capsys):
+    module = importlib.import_module(f"jaxplan.experiments.{command}")
     calls = []
+    monkeypatch.setattr(module, "main", lambda argv: calls.append(argv) or 3)
+    assert cli.main([command, "--quick", "--seeds", "2"]) == 3
+    assert cli.main([command, "--", "--help"]) == 3
+    assert calls == [["--quick", "--seeds", "2"], ["--help"]]
 
-    def fake_main(argv):
-        calls.append(argv)
-        if argv == ["--exit"]:
-            raise SystemExit(4)
 
-    monkeypatch.setitem(sys.modules, module, types.SimpleNamespace(**{attr: fake_main}))
-    assert cli.main([command, "--grid", "a.toml", "-n", "2"]) == 0
-    assert cli.main([command, "--", "--help"]) == 0
-    assert cli.main([command, "--exit"]) == 4
-    assert calls == [["--grid", "a.toml", "-n", "2"], ["--help"], ["--exit"]]
-
-    monkeypatch.setitem(sys.modules, module, types.SimpleNamespace())
-    code = cli.main([command])
-    assert_one_line_error(capsys.readouterr().err, f"{command}: {module}.{attr} does not exist", code, expected=1)
-    monkeypatch.setitem(sys.modules, module, None)  # the module is not there at all
-    code = cli.main([command])
-    assert_one_line_error(capsys.readouterr().err, f"{command}: {module} is not available", code, expected=1)
+def test_compare_help_is_its_own(capsys):
+    """``jaxplan compare --help`` describes the command; ``-- --help`` reaches compare's own parser."""
+    assert cli.main(["compare", "--", "--help"]) == 0
+    assert "--quick" in capsys.readouterr().out

@@ -1,8 +1,6 @@
 """experiments/compare.py: the paper comparison end to end (--quick), its files, and its errors."""
 
 import argparse
-import functools
-import importlib.util
 import json
 import math
 import re
@@ -13,22 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxplan.experiments import compare as compare_module
+from jaxplan.report import compare as report
+from jaxplan.training.files import atomic_folder
+
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "compare.py"
 ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
 PRESETS = ("paper", "default")
 FIGURE_KINDS = ("paths", "cost", "q_estimate", "bias", "success")
 CELL = re.compile(r"^(\S+) \[(\S+), (\S+)\]$")  # "value [lo, hi]"
-
-
-@functools.cache
-def _load_compare():
-    """experiments/compare.py as a module (it is a script, not part of the package)."""
-    spec = importlib.util.spec_from_file_location("jaxplan_compare_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
-    spec.loader.exec_module(module)
-    return module
 
 
 def _run(*args, timeout=600):
@@ -68,7 +60,7 @@ def test_quick_pngs_are_real_images_of_the_stated_size(quick):
     import matplotlib.image as mpimg
     from PIL import Image
 
-    from jaxplan import plotting
+    from jaxplan.report import plotting
 
     out, _ = quick
     doc = json.loads((out / "results.json").read_text())
@@ -178,7 +170,6 @@ def _tables(summary: str) -> dict:
 @pytest.mark.xdist_group("compare")  # one shared --quick run: one xdist worker
 def test_quick_summary_prints_what_results_json_holds(quick):
     out, _ = quick
-    compare = _load_compare()
     doc = json.loads((out / "results.json").read_text())
     summary = (out / "summary.md").read_text()
     tables = _tables(summary)
@@ -210,7 +201,7 @@ def test_quick_summary_prints_what_results_json_holds(quick):
         assert header[1].startswith("P(improved better)")
         for row, want in zip(rows, block["comparison"]["rows"], strict=True):
             assert row[0] == want["label"]
-            assert row[3] == compare.ROW_RESULT[want["status"]]
+            assert row[3] == report.ROW_RESULT[want["status"]]
             for cell, field in ((row[1], "p_improved_better"), (row[2], "difference")):
                 m = CELL.match(cell)
                 assert m, cell
@@ -220,24 +211,25 @@ def test_quick_summary_prints_what_results_json_holds(quick):
         assert f"({name})" in summary
 
 
+def _fill(out, name, fail=False):
+    with atomic_folder(out) as folder:
+        (folder / name).write_text("half" if fail else name)
+        if fail:
+            raise RuntimeError("failed mid-way")
+
+
 def test_results_are_written_atomically(tmp_path):
-    compare = _load_compare()
     out = tmp_path / "res"
-
-    def boom(folder):
-        (folder / "summary.md").write_text("half")
-        raise RuntimeError("failed mid-way")
-
     with pytest.raises(RuntimeError):
-        compare._write_atomically(out, boom)
+        _fill(out, "summary.md", fail=True)
     assert list(tmp_path.iterdir()) == []  # nothing half-written, no temporary folder left
 
-    compare._write_atomically(out, lambda folder: (folder / "a.txt").write_text("first"))
-    compare._write_atomically(out, lambda folder: (folder / "b.txt").write_text("second"))
+    _fill(out, "a.txt")
+    _fill(out, "b.txt")
     assert [f.name for f in tmp_path.iterdir()] == ["res"]
     assert [f.name for f in out.iterdir()] == ["b.txt"]  # replaced as a whole
     with pytest.raises(RuntimeError):
-        compare._write_atomically(out, boom)
+        _fill(out, "summary.md", fail=True)
     assert [f.name for f in out.iterdir()] == ["b.txt"]  # a failure keeps the previous results
 
 
@@ -280,8 +272,8 @@ def test_help_works():
 
 
 def test_fit_steps_keeps_configs_valid_and_says_so():
-    compare = _load_compare()
-    from jaxplan.agents.config import preset
+    compare = compare_module
+    from jaxplan.config import preset
 
     cfg = preset("dqn", "default")
     same, note = compare.fit_steps(cfg, 25_000, 200, "default/dqn")
@@ -290,12 +282,12 @@ def test_fit_steps_keeps_configs_valid_and_says_so():
     assert rounded.total_steps == 5_000 and "5050 -> 5000" in note
     tiny, note = compare.fit_steps(cfg, 1_001, 200, "default/dqn")
     assert tiny.total_steps == 1_200 and note  # at least one metrics row
-    with pytest.raises(compare.UsageError, match="learning_starts"):
+    with pytest.raises(compare_module.UsageError, match="learning_starts"):
         compare.fit_steps(cfg, 1_000, 200, "default/dqn")
 
 
 def test_build_configs_defaults_and_program_sharing():
-    compare = _load_compare()
+    compare = compare_module
     args = argparse.Namespace(
         preset="both", map="paper-5x5", quick=False, steps=None, log_every=None, seeds=None, seed=0
     )
@@ -318,10 +310,9 @@ def test_build_configs_defaults_and_program_sharing():
 
 
 def test_fmt_prints_numbers_the_tests_can_read_back():
-    compare = _load_compare()
-    assert compare.fmt(None) == "n/a"
-    assert compare.fmt(None, none="never") == "never"
-    assert compare.fmt(math.inf) == "never"
-    assert compare.fmt(0.590490) == "0.59"
-    assert compare.fmt(4200.0) == "4200"
-    assert float(compare.fmt(1.234e-5)) == pytest.approx(1.23e-5)
+    assert report.fmt(None) == "n/a"
+    assert report.fmt(None, none="never") == "never"
+    assert report.fmt(math.inf) == "never"
+    assert report.fmt(0.590490) == "0.59"
+    assert report.fmt(4200.0) == "4200"
+    assert float(report.fmt(1.234e-5)) == pytest.approx(1.23e-5)

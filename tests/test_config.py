@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.agents.config import ALGORITHMS, Config, field_names, preset
+from jaxplan.config import ALGORITHMS, Config, field_names, preset
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
 
@@ -251,3 +251,90 @@ def test_numpy_scalars_are_accepted_like_python_numbers(changes):
     config = Config(**changes)
     ((field, value),) = changes.items()
     assert getattr(config, field) == value
+
+
+# --------------------------------------------------------------------------- fields from text and files
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "expected"),
+    [
+        ("total_steps", "1e4", 10_000),
+        ("total_steps", "10_000", 10_000),
+        ("total_steps", 2_000.0, 2_000),
+        ("lr", "3e-4", 3e-4),
+        ("lr", 1, 1.0),
+        ("hidden", "64,64", (64, 64)),
+        ("hidden", "64x64", (64, 64)),
+        ("hidden", "[32, 16]", (32, 16)),
+        ("hidden", [8], (8,)),
+        ("hidden", 5, (5,)),
+        ("hidden", "none", ()),
+        ("map", "paper-5x5", "paper-5x5"),
+    ],
+)
+def test_coerce_types_text_and_file_values_by_the_field(field, value, expected):
+    from jaxplan.config import coerce
+
+    got = coerce(field, value)
+    assert got == expected and type(got) is type(expected)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("batch_size", "1.5", "batch_size: '1.5' is not an integer; e.g. batch_size=1"),
+        ("batch_size", True, "batch_size: True is not an integer"),
+        ("lr", "fast", "lr: 'fast' is not a number; e.g. lr=3e-4"),
+        ("hidden", "a,b", "hidden: 'a,b' is not a list of integers; e.g. hidden=64,64"),
+        ("map", 3, "map: 3 is not a string"),
+        ("lrr", 1, "lrr: unknown config key; did you mean lr?"),
+    ],
+)
+def test_coerce_errors_name_the_field_the_value_and_an_example(field, value, message):
+    from jaxplan.config import coerce
+
+    with pytest.raises(ValueError) as info:
+        coerce(field, value)
+    assert str(info.value).startswith(message)
+
+
+def test_build_layers_preset_file_map_and_sets(tmp_path):
+    from jaxplan.config import build
+
+    spec = tmp_path / "c.toml"
+    spec.write_text('algorithm = "double"\nlr = 0.002\nhidden = [32]\nbatch_size = "16"\n')
+    config = build(None, "paper", "tutorial-4x4", spec, ["lr=5e-3", "hidden=8,8"])
+    assert config == preset("double", "paper", map="tutorial-4x4", lr=5e-3, hidden=(8, 8), batch_size=16)
+    assert build("dqn", sets=["algorithm=tabular"]).algorithm == "tabular"  # --set wins over the flag
+    for bad, message in (({"sets": ["lr"]}, "--set: 'lr' is not key=value"), ({"preset_name": "fast"}, "preset:")):
+        with pytest.raises(ValueError, match=message):
+            build(**bad)
+
+
+def test_read_table_reads_json_and_toml_and_refuses_the_rest(tmp_path):
+    from jaxplan.config import read_table
+
+    (tmp_path / "a.json").write_text('{"seeds": 2}')
+    (tmp_path / "b.toml").write_text("seeds = 3\n")
+    assert read_table(tmp_path / "a.json", "x") == {"seeds": 2} and read_table(tmp_path / "b.toml", "x") == {"seeds": 3}
+    cases = {
+        "c.yaml": ("seeds: 2", "a .toml or .json file"),
+        "d.json": ("[1]", "top level"),
+        "e.toml": ("a = [", "TOML"),
+    }
+    for name, (text, message) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ValueError, match=message) as info:
+            read_table(tmp_path / name, "--spec")
+        assert str(info.value).startswith("--spec:") and "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="cannot read"):
+        read_table(tmp_path / "missing.json", "config")
+
+
+def test_fit_total_steps_keeps_whole_rows_after_the_prefill():
+    from jaxplan.config import fit_total_steps
+
+    assert fit_total_steps(5_050, 1_000, 200) == 5_000
+    assert fit_total_steps(1_001, 1_000, 200) == 1_200  # at least one row
+    assert fit_total_steps(25_000, 1_000, 1_000) == 25_000

@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from jaxplan.distributed import process_share
+from jaxplan.training.distributed import process_share
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = "preset('dqn', 'paper', map='tutorial-4x4', total_steps=1400, log_every=200)"
@@ -39,7 +39,7 @@ SHARDED = f"""
     import jax, numpy as np
     jax.config.update("jax_num_cpu_devices", 4)
     import jaxplan
-    from jaxplan.agents import preset
+    from jaxplan import preset
     config = {CONFIG}
     assert jax.device_count() == 4
     a = jaxplan.train(config, seeds=6)              # sharded over 4 devices, padded to 8
@@ -65,6 +65,60 @@ def test_train__four_simulated_devices_match_one_device_and_reproduce():
     assert proc.stdout.startswith("ok")
 
 
+RESUME_SHARDED = f"""
+    import sys, jax
+    jax.config.update("jax_num_cpu_devices", 4)
+    import jaxplan
+    from jaxplan import preset
+    config = {CONFIG}
+
+    def stop(chunk):
+        if chunk.rows_done == 4:
+            raise KeyboardInterrupt  # killed after its second checkpoint
+
+    try:
+        jaxplan.train(config, seeds=6, out_dir=sys.argv[1], chunk_rows=2, loggers=[stop])
+    except KeyboardInterrupt:
+        pass
+    jaxplan.train(config, seeds=6, out_dir=sys.argv[1], chunk_rows=2, resume=True)
+"""
+
+
+@pytest.mark.slow
+def test_cli_train_shards_over_four_devices_like_one_and_resumes_sharded(tmp_path):
+    """``jaxplan train`` over 4 simulated CPU devices (6 seeds, padded to 8) gives the integers of
+    the one-device run and its parameters within float noise (vmap batches differ); a sharded run
+    interrupted after its second checkpoint and resumed ends bitwise where the uninterrupted
+    sharded run does."""
+    from helpers import TINY_PAPER_ARGS, assert_bitwise, subprocess_env
+
+    from jaxplan.training.checkpoint import load_run
+
+    four = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    args = [sys.executable, "-m", "jaxplan.cli", "train", *TINY_PAPER_ARGS, "--seeds", "6", "--chunk-rows", "2", "-q"]
+    runs = {"four": four, "one": subprocess_env()}
+    for name, env in runs.items():
+        proc = subprocess.run([*args, "--out", str(tmp_path / name)], cwd=ROOT, env=env, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    a, c = load_run(tmp_path / "four"), load_run(tmp_path / "one")
+    for field in ("episodes", "greedy_length", "env_steps"):
+        assert np.array_equal(getattr(a.metrics, field), getattr(c.metrics, field)), field
+    pairs = zip(jax_leaves(a), jax_leaves(c), strict=True)
+    diff = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in pairs)
+    assert diff < 1e-5, diff
+    proc = _run(RESUME_SHARDED.replace("sys.argv[1]", repr(str(tmp_path / "resumed"))))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = load_run(tmp_path / "resumed")
+    assert_bitwise(resumed.state, a.state)
+    assert_bitwise(resumed.metrics, a.metrics)
+
+
+def jax_leaves(run):
+    import jax
+
+    return jax.tree.leaves(run.state.params)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -75,7 +129,7 @@ def _free_port() -> int:
 def test_two_processes__complete_and_match_one_process(tmp_path):
     args = [
         "-m",
-        "jaxplan.distributed",
+        "jaxplan.training.distributed",
         "--algorithm",
         "dqn",
         "--map",

@@ -11,16 +11,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan import generalize as G
-from jaxplan import planning
+from jaxplan import planning, train
 from jaxplan.env import make_params
 from jaxplan.env.maps import parse
-from jaxplan.trainer import Trainer, train
+from jaxplan.experiments import generalize as G
+from jaxplan.experiments import generalize_setup as S
+from jaxplan.experiments import heldout as H
+from jaxplan.training import evaluation, loop
+from jaxplan.training.sources import map_source
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "generalize.py"
 SHAPE = (5, 5)
-SETTINGS = G.Settings(steps=6_000, rows=5)  # rows of 1000 steps: a pool of 250 maps per row
+SETTINGS = S.Settings(steps=6_000, rows=5)  # rows of 1000 steps: a pool of 250 maps per row
 
 
 def _reserved_numpy(shape, start, goal, buckets=10):
@@ -45,9 +48,9 @@ def test_training_stream_is_reachable_and_varied():
     """Episodes of the trainer's own random-map env (pooled maps, refilled every metrics row as
     the trainer does), driven by random actions: every episode's map is reachable, from the
     training split, and (almost) every episode gets a map no other episode had."""
-    cfg = G.training_config("dqn", SHAPE, SETTINGS)
-    env = Trainer(cfg).env
-    dist = G.training_distribution(cfg)
+    cfg = S.training_config("dqn", SHAPE, SETTINGS)
+    env = map_source(cfg).env
+    dist = S.training_distribution(cfg)
     assert env.split == "train" and env.pool_size == cfg.log_every // 4
 
     @jax.jit
@@ -100,17 +103,17 @@ def make_params_like(cells, start, goal):
 def test_heldout_maps_never_appear_in_training(shape):
     """The held-out set is seeded; its maps use only reserved (start, goal) pairs, training maps
     (the trainer's own generator) never do, and none of 20,000 training maps is a held-out map."""
-    ts = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
-    again = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
-    other = G.build_test_set(shape, 1000, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS, seed=G.TEST_SEED + 1)
+    ts = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
+    again = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
+    other = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS, seed=H.TEST_SEED + 1)
     for a in ("cells", "start", "goal", "bfs"):
         np.testing.assert_array_equal(getattr(ts, a), getattr(again, a))
     assert not np.array_equal(ts.cells, other.cells)
     assert len(set(_keys(ts.cells, ts.start, ts.goal))) >= 990
     assert (ts.bfs >= 1).all()
 
-    cfg = G.training_config("dqn", shape, G.Settings(sizes=(shape,), steps=6_000, rows=5))
-    train_maps = G.draw_training_maps(cfg, 20_000, seed=3)
+    cfg = S.training_config("dqn", shape, S.Settings(sizes=(shape,), steps=6_000, rows=5))
+    train_maps = H.draw_training_maps(cfg, S.training_distribution(cfg), 20_000, seed=3)
     tr_cells, tr_start, tr_goal = (np.asarray(x) for x in (train_maps.cells, train_maps.start, train_maps.goal))
     assert _reserved_numpy(shape, ts.start, ts.goal).all()
     assert not _reserved_numpy(shape, tr_start, tr_goal).any()
@@ -119,16 +122,16 @@ def test_heldout_maps_never_appear_in_training(shape):
     # Same distribution otherwise: wall shares agree.
     assert abs((ts.cells == 1).mean() - (tr_cells == 1).mean()) < 0.02
 
-    leak = G.leak_check(cfg, ts.cells, ts.start, ts.goal, n_train=5_000)
+    leak = H.leak_check(cfg, S.training_distribution(cfg), ts, n_train=5_000)
     assert leak["coinciding_maps"] == 0
     assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
 
 
 def test_test_set_files_round_trip(tmp_path):
-    ts = G.build_test_set((4, 6), 40, 0.25, 0.05)
-    npz, txt = G.save_test_set(tmp_path, ts)
-    back = G.load_test_set(npz)
-    assert back.shape == (4, 6) and back.seed == G.TEST_SEED and back.walls == 0.25
+    ts = H.make_test_set((4, 6), 40, 0.25, 0.05)
+    npz, txt = H.save_maps(tmp_path, ts)
+    back = H.load_maps(npz)
+    assert back.shape == (4, 6) and back.info["seed"] == H.TEST_SEED and back.info["walls"] == 0.25
     for a in ("cells", "start", "goal", "bfs"):
         np.testing.assert_array_equal(getattr(back, a), getattr(ts, a))
     blocks = txt.read_text().strip().split("\n\n")[1:]  # after the header
@@ -149,12 +152,12 @@ def test_rates_and_difficulty_buckets():
     success = np.array([[1, 1, 1, 0, 1, 0], [1, 0, 0, 0, 0, 0]], bool)
     hazard = np.array([[0, 0, 0, 1, 0, 0], [0, 1, 0, 0, 0, 0]], bool)
     length = np.array([[1, 2, 5, 36, 8, 36], [3, 1, 36, 36, 36, 36]])
-    r = G.per_seed_rates(success, hazard, length, bfs)
+    r = H.per_seed_rates(success, hazard, length, bfs)
     np.testing.assert_allclose(r["success"], [4 / 6, 1 / 6])
     np.testing.assert_allclose(r["hazard"], [1 / 6, 1 / 6])
     np.testing.assert_allclose(r["optimal"], [3 / 6, 0.0])
     np.testing.assert_allclose(r["length_ratio"], [(1 + 1 + 5 / 3 + 1) / 4, 3.0])
-    s = G.summarize(success, hazard, length, bfs)
+    s = H.summarize(success, hazard, length, bfs)
     assert s["success"]["value"] == pytest.approx(5 / 12)
     assert s["success"]["lo"] <= s["success"]["value"] <= s["success"]["hi"]
     got = {b["bucket"]: (b["maps"], b["success"]["value"]) for b in s["buckets"]}
@@ -166,7 +169,7 @@ def test_rates_with_per_seed_maps():
     success = np.array([[1, 1, 0, 0], [1, 1, 1, 1]], bool)
     bfs = np.array([[1, 2, 3, 4], [2, 2, 2, 2]])
     length = np.array([[1, 4, 16, 16], [2, 2, 2, 3]])
-    r = G.per_seed_rates(success, np.zeros_like(success), length, bfs)
+    r = H.per_seed_rates(success, np.zeros_like(success), length, bfs)
     np.testing.assert_allclose(r["success"], [0.5, 1.0])
     np.testing.assert_allclose(r["optimal"], [0.25, 0.75])
     np.testing.assert_allclose(r["length_ratio"], [1.5, (1 + 1 + 1 + 1.5) / 4])
@@ -174,17 +177,16 @@ def test_rates_with_per_seed_maps():
 
 def test_chunked_evaluation_matches_the_trainer(monkeypatch):
     """``evaluate_params`` scores maps in fixed-size chunks (padding the last): same results as
-    ``Trainer.evaluate_maps`` on all maps at once, per seed."""
-    monkeypatch.setattr(G, "EVAL_CHUNK", 64)
-    settings = G.Settings(steps=6_000, rows=5, network="mlp", hidden=(16,))
-    cfg = G.training_config("dqn", SHAPE, settings)
-    trainer = Trainer(cfg)
-    ts = G.build_test_set(SHAPE, 150, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
+    ``loop.evaluate_maps`` on all maps at once, per seed."""
+    monkeypatch.setattr(evaluation, "EVAL_CHUNK", 64)
+    settings = S.Settings(steps=6_000, rows=5, network="mlp", hidden=(16,))
+    cfg = S.training_config("dqn", SHAPE, settings)
+    ts = H.make_test_set(SHAPE, 150, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
     maps = ts.params()
-    obs = jnp.zeros(trainer.obs_shape)
-    params = jax.vmap(lambda k: trainer.network.init(k, obs))(jax.random.split(jax.random.key(0), 2))
-    got = G.evaluate_params(cfg, params, maps, gallery=[3, 7])
-    want, q = jax.vmap(lambda p: trainer.evaluate_maps(p, maps))(params)
+    obs = jnp.zeros(loop.parts(cfg).obs_shape)
+    params = jax.vmap(lambda k: loop.parts(cfg).network.init(k, obs))(jax.random.split(jax.random.key(0), 2))
+    got = evaluation.evaluate_on_maps(cfg, params, maps, gallery=[3, 7])
+    want, q = jax.vmap(lambda p: loop.evaluate_maps(cfg, p, maps))(params)
     np.testing.assert_array_equal(got["success"], np.asarray(want.success))
     np.testing.assert_array_equal(got["hazard"], np.asarray(want.hit_hazard))
     np.testing.assert_array_equal(got["length"], np.asarray(want.length))
@@ -198,10 +200,10 @@ def test_chunked_evaluation_matches_the_trainer(monkeypatch):
 def test_random_walks_on_a_corridor():
     one = make_params("corridor-1x4", max_steps=100)
     maps = jax.tree.map(lambda x: jnp.broadcast_to(x, (3, *jnp.shape(x))), one)
-    long = G.random_walks(maps, 16, 200)
+    long = evaluation.random_walks(maps, 16, 200)
     assert long["success"].mean() > 0.99 and not long["hazard"].any()
     assert (long["length"][long["success"]] >= 3).all()
-    short = G.random_walks(maps, 16, 2)  # the goal is 3 moves away
+    short = evaluation.random_walks(maps, 16, 2)  # the goal is 3 moves away
     assert not short["success"].any() and (short["length"] == 2).all()
 
 
@@ -212,13 +214,13 @@ def test_random_walks_on_a_corridor():
 def test_short_training_on_random_maps_beats_a_random_policy():
     """A short run (2 seeds) on 5x5 random maps plans on held-out maps clearly better than a
     uniform random policy given the env's full time limit (4x the greedy walk's H*W moves)."""
-    settings = G.Settings(seeds=2, steps=SHORT_STEPS, rows=4)
-    cfg = G.training_config("dqn", SHAPE, settings)
-    result = train(cfg, seeds=2, seed=0, env_params=G.training_distribution(cfg))
-    ts = G.build_test_set(SHAPE, 300, G.DEFAULT_WALLS, G.DEFAULT_HAZARDS)
-    ev = G.evaluate_params(cfg, result.state.params, ts.params())
+    settings = S.Settings(seeds=2, steps=SHORT_STEPS, rows=4)
+    cfg = S.training_config("dqn", SHAPE, settings)
+    result = train(cfg, seeds=2, seed=0, env_params=S.training_distribution(cfg))
+    ts = H.make_test_set(SHAPE, 300, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
+    ev = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params())
     agent = ev["success"].mean(axis=1)  # per seed
-    walk = G.random_walks(ts.params(), 8, G.max_steps_for(SHAPE))["success"].mean()
+    walk = evaluation.random_walks(ts.params(), 8, S.max_steps_for(SHAPE))["success"].mean()
     assert agent.min() > walk + SHORT_MARGIN, (agent, walk)
     ok = ev["success"]
     assert (ev["length"][ok] / ts.bfs[np.nonzero(ok)[1]]).mean() < 1.2  # near-shortest when it arrives
@@ -262,13 +264,13 @@ def test_out_must_be_a_folder(tmp_path, capsys):
 
 
 def test_settings_defaults_and_quick():
-    s = G.parse_args([])
-    assert s.algorithms == G.ALGORITHMS and s.sizes == ((5, 5), (8, 8)) and s.test_maps == 1000
-    q = G.parse_args(["--quick", "--algorithms", "improved"])
+    s = S.parse_args([])
+    assert s.algorithms == S.ALGORITHMS and s.sizes == ((5, 5), (8, 8)) and s.test_maps == 1000
+    q = S.parse_args(["--quick", "--algorithms", "improved"])
     assert q.algorithms == ("double_dueling",) and q.sizes == ((5, 5),) and q.seeds == 2
-    cfg = G.training_config("dueling", (8, 8), s)
+    cfg = S.training_config("dueling", (8, 8), s)
     assert cfg.map == "random-8x8" and cfg.obs_mode == "grid" and cfg.dueling
-    assert abs(cfg.total_steps - G.default_steps((8, 8))) <= cfg.log_every / 2 and abs(cfg.num_rows - G.ROWS) <= 4
+    assert abs(cfg.total_steps - S.default_steps((8, 8))) <= cfg.log_every / 2 and abs(cfg.num_rows - S.ROWS) <= 4
     assert cfg.eps_decay_steps == cfg.total_steps  # epsilon anneals over the whole run
 
 
@@ -289,12 +291,12 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     assert {"results.json", "summary.md", "curves.png", "difficulty.png", "heldout.png", "gallery.png"} <= names
     assert {p.name for p in (out / "test_maps").iterdir()} == {"5x5.npz", "5x5.txt"}
     cells = sorted((out / "cells").glob("*.json"))
-    assert len(cells) == 2 * len(G.ALGORITHMS)  # four random-map runs, four fixed-map baselines
+    assert len(cells) == 2 * len(S.ALGORITHMS)  # four random-map runs, four fixed-map baselines
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]
     doc = json.loads((out / "results.json").read_text())
     e = doc["sizes"]["5x5"]
-    assert set(e["algorithms"]) == set(G.ALGORITHMS)
-    assert set(e["baselines"]["paper_fixed_map"]) == set(G.ALGORITHMS)
+    assert set(e["algorithms"]) == set(S.ALGORITHMS)
+    assert set(e["baselines"]["paper_fixed_map"]) == set(S.ALGORITHMS)
     assert e["leak_check"]["coinciding_maps"] == 0 and e["test_set"]["maps"] == 100
     for a in e["algorithms"].values():
         assert len(a["curves"]["greedy_success"]) == 2 and 0.0 <= a["success"]["value"] <= 1.0

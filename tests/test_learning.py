@@ -8,21 +8,18 @@
   of failed walks, checked to occur exactly where designed).
 """
 
-import chex
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_outputs_finite
 
 import jaxplan
 from jaxplan import planning
-from jaxplan.agents.config import preset
+from jaxplan.config import preset
 from jaxplan.env import make_params
 
 pytestmark = pytest.mark.slow
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
-PER_EPISODE = ("episode_return", "episode_length", "success_rate", "hazard_rate")
-FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fixed map
 CORRIDOR_SEEDS = 8
 GOAL_SEEDS = 16
 MIN_OPTIMAL_RATE = 0.9
@@ -32,28 +29,6 @@ def _group(algorithm: str, map_name: str) -> str:
     """Tests that share a compiled program (dqn/double, dueling/double_dueling) share a worker."""
     kind = "tabular" if algorithm == "tabular" else ("dueling" if "dueling" in algorithm else "plain")
     return f"learning-{map_name}-{kind}"
-
-
-def assert_outputs_finite(result):
-    """No NaN/inf anywhere but the designed places: per-episode means of rows with no finished
-    episode (NaN) and the length ratio of walks that never reach the goal (inf)."""
-    state = result.state
-    chex.assert_tree_all_finite((state.params, state.target_params, state.opt_state, result.q_table))
-    for name, value in result.metrics._asdict().items():
-        if name in FIXED_MAP_NAN:
-            assert np.all(np.isnan(value)), name
-        elif name not in PER_EPISODE:
-            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
-    no_episode = np.asarray(result.metrics.episodes) == 0
-    for name in PER_EPISODE:
-        value = np.asarray(getattr(result.metrics, name))
-        assert not np.any(np.isinf(value)), name
-        np.testing.assert_array_equal(np.isnan(value), no_episode, err_msg=name)
-    ratio, success = np.asarray(result.evaluation.length_ratio), np.asarray(result.evaluation.success)
-    assert np.all(np.isfinite(ratio[success])) and np.all(np.isinf(ratio[~success]))
-    for name, value in result.evaluation._asdict().items():
-        if name != "length_ratio":
-            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
 
 
 def _corridor_config(algorithm: str):

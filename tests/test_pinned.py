@@ -18,11 +18,11 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
+from helpers import TINY_PAPER, digest
 
 import jaxplan
-from jaxplan.agents.config import Config, preset
+from jaxplan.config import Config, preset
 
 REPO = Path(__file__).resolve().parents[1]
 PINNED_JAX = "0.10.2"
@@ -34,19 +34,6 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def digest(tree) -> str:
-    """sha256 over every leaf's path, dtype, shape and bytes (typed keys as their key data)."""
-    h = hashlib.sha256()
-    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
-    for path, leaf in leaves:
-        if hasattr(leaf, "dtype") and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
-            leaf = jax.random.key_data(leaf)
-        a = np.asarray(leaf)
-        h.update(f"{jax.tree_util.keystr(path)}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:24]
-
-
 def result_digests(result) -> dict[str, str]:
     return {
         "state": digest(result.state),
@@ -56,7 +43,7 @@ def result_digests(result) -> dict[str, str]:
     }
 
 
-PAPER = preset("dqn", "paper", map="tutorial-4x4", total_steps=1400, log_every=200)
+PAPER = TINY_PAPER
 DEFAULT = preset("double_dueling", "default", map="paper-5x5", total_steps=3000, log_every=500)
 RANDOM = Config(
     algorithm="dqn",
@@ -138,7 +125,7 @@ PINNED_CLI = {
 
 @pytest.mark.slow
 def test_cli_train_reproduces_the_pinned_digests(tmp_path):
-    from jaxplan.checkpoint import load_run
+    from jaxplan.training.checkpoint import load_run
 
     out = tmp_path / "run"
     proc = _cli(

@@ -1,6 +1,6 @@
 """Rendering: the numpy frame builder, the greedy walk, the PNG (size, content, pixels where the
 cells are), the GIF (one frame per time step), the ``jaxplan render`` entry point (exact
-policies and a saved model through ``jaxplan.checkpoint.load_model``), and the Tk viewer run
+policies and a saved model through ``jaxplan.training.checkpoint.load_run``), and the Tk viewer run
 headless under Xvfb (skipped when neither Xvfb nor a display is available).
 """
 
@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from jaxplan import planning, render
+from jaxplan import cli, planning
 from jaxplan.env import constants as C
 from jaxplan.env import get_map, make_env_params, make_params
+from jaxplan.report import render, viewer
 
 ROOT = Path(__file__).resolve().parents[1]
 RED, BLACK, YELLOW, GREY = (np.array(c) for c in (render.AGENT_RED, (0, 0, 0), render.GOAL_YELLOW, render.WALL_GREY))
@@ -60,7 +61,7 @@ def oracles():
 
 def test_import_needs_no_display_tk_or_pyplot():
     code = (
-        "import sys, jaxplan.render, jaxplan.viewer\n"
+        "import sys, jaxplan.report.render, jaxplan.report.viewer\n"
         "assert 'tkinter' not in sys.modules, 'tkinter imported'\n"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
     )
@@ -239,15 +240,19 @@ def test_gif_keeps_frames_where_the_agent_bumps(tmp_path):
 # --------------------------------------------------------------------------- jaxplan render
 
 
+def render_main(argv):
+    return cli.main(["render", *argv])
+
+
 def test_render_main_optimal_policy_writes_png_and_gif(tmp_path, capsys):
     png, gif = tmp_path / "out" / "p.png", tmp_path / "out" / "p.gif"
-    assert render.main(["--map", "paper-5x5", "--policy", "optimal", "--out", str(png), "--gif", str(gif)]) == 0
+    assert render_main(["--map", "paper-5x5", "--policy", "optimal", "--out", str(png), "--gif", str(gif)]) == 0
     assert mpimg.imread(png).shape[:2] == render.png_shape((5, 5))
     assert len(gif_frames(gif)) == 7
     assert "7 frames" in capsys.readouterr().out
-    assert render.main(["--map", "paper-5x5", "--policy", "shortest", "--gif", str(tmp_path / "s.gif")]) == 0
+    assert render_main(["--map", "paper-5x5", "--policy", "shortest", "--gif", str(tmp_path / "s.gif")]) == 0
     assert len(gif_frames(tmp_path / "s.gif")) == 7  # the BFS path has 6 moves too
-    assert render.main(["--map", "paper-5x5", "--policy", "none", "--out", str(tmp_path / "n.png")]) == 0
+    assert render_main(["--map", "paper-5x5", "--policy", "none", "--out", str(tmp_path / "n.png")]) == 0
 
 
 @pytest.mark.parametrize(
@@ -261,73 +266,61 @@ def test_render_main_optimal_policy_writes_png_and_gif(tmp_path, capsys):
 )
 def test_render_main_errors_are_one_line(argv, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert render.main(argv) == 2
+    assert render_main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert message in err and len(err.splitlines()) == 1 and err.startswith("jaxplan render: error:")
+    assert message in err and len(err.splitlines()) == 1 and err.startswith("jaxplan: error:")
 
 
 class FakeState(NamedTuple):
-    """The two fields of a ``TrainState`` that rendering reads."""
+    """The fields of a batched ``TrainState`` that rendering reads."""
 
     params: Any
     env_params: Any
+    env_steps: Any
 
 
-def _fake_checkpoint(monkeypatch, seeds: int | None):
-    """Install a ``jaxplan.checkpoint`` whose ``load_model`` returns an untrained network."""
-    from jaxplan.agents.config import preset
+def _fake_model(monkeypatch, seeds: int):
+    """Make ``load_run`` return an untrained network of ``seeds`` seeds."""
+    from jaxplan.config import preset
     from jaxplan.env import observe
-    from jaxplan.trainer import Trainer
+    from jaxplan.training import checkpoint, loop
 
     config = preset("dqn", "default", map="corridor-1x4", hidden=(8,))
-    trainer = Trainer(config)
-    env_params = trainer.default_env_params()
+    env_params = loop.default_env_params(config)
     obs = observe(config.obs_mode, env_params.start, env_params)
-    keys = range(seeds or 1)
-    params = [trainer.network.init(jax.random.key(k), obs) for k in keys]
-    state = FakeState(params=params[0], env_params=env_params)
-    if seeds is not None:
-        stack = lambda *xs: jnp.stack(xs)  # noqa: E731
-        state = FakeState(
-            params=jax.tree.map(stack, *params), env_params=jax.tree.map(lambda x: jnp.stack([x] * seeds), env_params)
-        )
-    module = types.ModuleType("jaxplan.checkpoint")
-    module.load_model = lambda path: (config, state)
-    monkeypatch.setitem(sys.modules, "jaxplan.checkpoint", module)
-    return trainer, params, env_params
+    params = [loop.parts(config).network.init(jax.random.key(k), obs) for k in range(seeds)]
+    state = FakeState(
+        params=jax.tree.map(lambda *xs: jnp.stack(xs), *params),
+        env_params=jax.tree.map(lambda x: jnp.stack([x] * seeds), env_params),
+        env_steps=jnp.zeros(seeds, jnp.int32),
+    )
+    monkeypatch.setattr(checkpoint, "load_run", lambda path: checkpoint.SavedRun(config, state, None, {}))
+    return config, params, env_params
 
 
-@pytest.mark.parametrize("seeds", [None, 2])
+@pytest.mark.parametrize("seeds", [1, 2])
 def test_render_main_from_a_saved_model(seeds, tmp_path, monkeypatch):
-    trainer, params, env_params = _fake_checkpoint(monkeypatch, seeds)
-    index = 0 if seeds is None else 1
+    from jaxplan.training import loop
+
+    config, params, env_params = _fake_model(monkeypatch, seeds)
+    index = seeds - 1
     scene = render.scene_for_model("model-dir", seed_index=index)
-    expected = np.asarray(trainer.q_values(params[index], env_params))
+    expected = np.asarray(loop.q_values(config, params[index], env_params))
     np.testing.assert_allclose(scene.q_table, expected, rtol=1e-6)
     assert np.array_equal(scene.walk.positions, render.greedy_path(env_params, expected).positions)
     assert scene.layout.name == "corridor-1x4"
     png = tmp_path / "m.png"
     argv = ["--model", "model-dir", "--seed-index", str(index), "--out", str(png), "--gif", str(tmp_path / "m.gif")]
-    assert render.main(argv) == 0
+    assert render_main(argv) == 0
     assert mpimg.imread(png).shape[:2] == render.png_shape((1, 4))
-    assert render.main(["--model", "model-dir", "--seed-index", "5", "--out", str(png)]) == 2
-    assert render.main(["--model", "model-dir", "--map", "paper-5x5", "--out", str(png)]) == 2  # other shape
+    assert render_main(["--model", "model-dir", "--seed-index", "5", "--out", str(png)]) == 2
+    assert render_main(["--model", "model-dir", "--map", "paper-5x5", "--out", str(png)]) == 2  # other shape
 
 
-def test_render_main_reports_a_bad_model_folder_in_one_line(monkeypatch, capsys, tmp_path):
-    def load_model(path):
-        raise FileNotFoundError(f"no checkpoint in {path}\nsecond line")
-
-    monkeypatch.setitem(sys.modules, "jaxplan.checkpoint", types.SimpleNamespace(load_model=load_model))
-    assert render.main(["--model", "missing", "--out", str(tmp_path / "x.png")]) == 2
+def test_render_main_reports_a_bad_model_folder_in_one_line(capsys, tmp_path):
+    assert render_main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "--model: missing: no checkpoint in missing" in err
-
-
-def test_render_main_without_checkpoint_module(monkeypatch, capsys, tmp_path):
-    monkeypatch.setitem(sys.modules, "jaxplan.checkpoint", None)  # import fails
-    assert render.main(["--model", "m", "--out", str(tmp_path / "x.png")]) == 2
-    assert "--policy optimal" in capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--model:" in err and "is not a folder" in err
 
 
 # --------------------------------------------------------------------------- Tk viewer
@@ -376,7 +369,7 @@ def display():
 
 @needs_tk
 def test_viewer_cli_runs_headless_under_xvfb(display):
-    argv = ["-m", "jaxplan.viewer", "--map", "paper-5x5", "--frames", "4", "--delay-ms", "10"]
+    argv = ["-m", "jaxplan.cli", "view", "--map", "paper-5x5", "--frames", "4", "--delay-ms", "10"]
     env = dict(os.environ, DISPLAY=display)
     out = subprocess.run([sys.executable, *argv], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -386,8 +379,6 @@ def test_viewer_cli_runs_headless_under_xvfb(display):
 @needs_tk
 def test_viewer_shows_each_step_with_the_agent_on_it(display, monkeypatch):
     # In process (Tk on the main thread): one episode, reading the Tk photo of every step back.
-    from jaxplan import viewer
-
     monkeypatch.setenv("DISPLAY", display)
     seen = []
 
@@ -420,21 +411,10 @@ def test_viewer_shows_each_step_with_the_agent_on_it(display, monkeypatch):
 
 @needs_tk
 def test_viewer_without_a_display_is_a_one_line_error(monkeypatch, capsys):
-    from jaxplan import viewer
-
     monkeypatch.delenv("DISPLAY", raising=False)
-    assert viewer.main(["--map", "corridor-1x4", "--policy", "none", "--frames", "1"]) == 2
+    assert cli.main(["view", "--map", "corridor-1x4", "--policy", "none", "--frames", "1"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("jaxplan view: error: cannot open a Tk window") and len(err.splitlines()) == 1
-
-
-def test_view_main_is_exposed_by_render():
-    from jaxplan import viewer
-
-    assert callable(render.view_main) and callable(viewer.main)
-    with pytest.raises(SystemExit) as e:
-        render.view_main(["--help"])
-    assert e.value.code == 0
+    assert err.startswith("jaxplan: error: cannot open a Tk window") and len(err.splitlines()) == 1
 
 
 def test_png_of_a_hand_built_map_with_all_q_tied(tmp_path):

@@ -1,4 +1,4 @@
-"""jaxplan.stats: bootstrap intervals, probability of improvement, verdicts, censored times."""
+"""jaxplan.report.stats: bootstrap intervals, probability of improvement, verdicts, censored times."""
 
 import math
 import subprocess
@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxplan import stats
+from jaxplan.report import stats
 
 
 def test_bootstrap_mean_interval_covers_the_true_mean_at_about_the_nominal_rate():
@@ -169,5 +169,5 @@ def test_first_true_steps():
 
 
 def test_stats_does_not_import_jax():
-    code = "import sys, jaxplan.stats; assert 'jax' not in sys.modules, sorted(m for m in sys.modules if 'jax' in m)"
+    code = "import sys, jaxplan.report.stats; assert 'jax' not in sys.modules, [m for m in sys.modules if 'jax' in m]"
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxplan import sweep
+from jaxplan.experiments import runner, sweep, sweep_spec
+from jaxplan.report import sweep as tables
+from jaxplan.training import programs
 
 pytestmark = pytest.mark.xdist_group("sweep")
 
@@ -113,7 +115,7 @@ def test_outputs_are_tidy(resumed):
         img = matplotlib.image.imread(out / name)
         assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300
     manifest = json.loads((out / "sweep.json").read_text())
-    assert manifest["complete"] and len(manifest["cells"]) == 4 and "jax" in manifest["versions"]
+    assert manifest["complete"] and len(manifest["cells"]) == 4 and "jax" in manifest["provenance"]["versions"]
 
 
 def test_random_map_cells_get_one_reachable_map_per_seed_shared_across_algorithms(resumed):
@@ -127,7 +129,7 @@ def test_random_map_cells_get_one_reachable_map_per_seed_shared_across_algorithm
         assert len(set(data["maps"])) == SEEDS
         assert all(check_map(m)[1] == [] and len(m.split("\n")) == 5 for m in data["maps"])
     assert maps["dqn"] == maps["double"]
-    assert cells["dqn random-5x5 paper"].config.map == sweep.open_grid(5, 5)
+    assert cells["dqn random-5x5 paper"].config.map == sweep_spec.open_grid(5, 5)
 
 
 def test_rerun_skips_complete_cells_and_retrains_damaged_ones(resumed, tmp_path):
@@ -288,6 +290,25 @@ def test_dry_run_and_map_files(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_logdir_and_chunks_log_each_cell_of_a_batched_call(tmp_path):
+    """Two cells in one call (dqn and double share a program), in 3 chunks: each cell's lanes go
+    to its own TensorBoard run and metrics.csv; the chunked call gives the one-shot call's rows."""
+    args = ["--algorithms", "dqn,double", "--maps", "paper-5x5", "--presets", "paper", "--seeds", "2"]
+    args += ["--steps", "800", "--set", "log_every=200", "--no-progress", "--no-plots"]
+    assert sweep.main([*args, "--out", str(tmp_path / "a"), "--chunks", "3", "--logdir", str(tmp_path / "tb")]) == 0
+    runs = sorted(p.name for p in (tmp_path / "tb").iterdir())
+    assert runs == ["double_paper-5x5_paper", "dqn_paper-5x5_paper"]
+    for run in runs:
+        assert {"mean", "seed_000", "seed_001", "metrics.csv"} <= {p.name for p in (tmp_path / "tb" / run).iterdir()}
+        assert (tmp_path / "tb" / run / "metrics.csv").read_text().count("\n") == 1 + 2 * 3  # 2 seeds x 3 rows
+    assert sweep.main([*args, "--out", str(tmp_path / "b")]) == 0
+    a, b = (_read_csv(tmp_path / x / "runs.csv") for x in "ab")
+    drop = ("wall_s", "compile_s")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in a] == [
+        {k: v for k, v in r.items() if k not in drop} for r in b
+    ]
+
+
 BAD = [
     (["--algorithms", "dqn,nope"], "algorithm: 'nope' is unknown"),
     (["--maps", "paper-5x5,atlantis"], "map: 'atlantis' is unknown"),
@@ -300,8 +321,8 @@ BAD = [
     (["--grid", "lr="], "is not KEY=VALUE"),
     (["--grid", "learning_rate=1e-3"], "learning_rate: unknown config key"),
     (["--grid", "algorithm=dqn"], "use --algorithms"),
-    (["--grid", "batch_size=32.5"], "batch_size: 32.5; rule: an integer"),
-    (["--grid", "lr=fast"], "lr: 'fast'; rule: a number"),
+    (["--grid", "batch_size=32.5"], "batch_size: '32.5' is not an integer"),
+    (["--grid", "lr=fast"], "lr: 'fast' is not a number"),
     (["--set", "colour=red"], "colour: unknown config key"),
     (["--set", "lr=1e-3,3e-4"], "use --grid"),
     (["--set", "total_steps=601"], "total_steps: 601"),
@@ -315,21 +336,21 @@ BAD = [
 
 @pytest.mark.parametrize("extra,message", BAD, ids=[" ".join(b[0]) for b in BAD])
 def test_bad_input_is_one_line_and_exit_2_before_any_compile(extra, message, tmp_path, capsys):
-    programs = dict(sweep._PROGRAMS)
+    before = programs.cached_keys()
     out = tmp_path / "out"
     argv = ["--algorithms", "dqn", "--maps", "paper-5x5", "--presets", "paper", "--out", str(out), *extra]
     assert sweep.main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
     assert err.startswith("jaxplan sweep: error: ")
-    assert not out.exists() and programs == sweep._PROGRAMS
+    assert not out.exists() and programs.cached_keys() == before
 
 
 def test_bad_spec_files(tmp_path, capsys, monkeypatch):
     cases = {
         "unknown.toml": ('seeds = 2\ncolour = "red"\n', "unknown key 'colour'"),
-        "broken.toml": ("seeds = [\n", "bad TOML"),
-        "broken.json": ('{"seeds": ', "bad JSON"),
+        "broken.toml": ("seeds = [\n", "is not valid TOML"),
+        "broken.json": ('{"seeds": ', "is not valid JSON"),
         "grid.json": ('{"grid": [1, 2]}', "grid must be a table"),
         "spec.yaml": ("seeds: 2\n", "a .toml or .json file"),
         "key.json": ('{"grid": {"gamma": [0.9]}}', "gamma: unknown config key"),
@@ -340,7 +361,7 @@ def test_bad_spec_files(tmp_path, capsys, monkeypatch):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err, (name, err)
     with monkeypatch.context() as mp:  # Python 3.10 has no tomllib: TOML is refused, JSON still works
-        mp.setattr(sweep, "tomllib", None)
+        mp.setitem(sys.modules, "tomllib", None)
         assert sweep.main(["--spec", str(tmp_path / "unknown.toml"), "--dry-run"]) == 2
         assert "Python 3.11+" in capsys.readouterr().err
     assert sweep.main(["--spec", str(tmp_path / "missing.toml")]) == 2
@@ -352,17 +373,14 @@ def test_bad_spec_files(tmp_path, capsys, monkeypatch):
 # --------------------------------------------------------------------------- pieces
 
 
-@pytest.mark.parametrize("library", [True, False], ids=["jaxplan.stats", "local"])
-def test_bootstrap_ci(library, monkeypatch):
-    if not library:
-        monkeypatch.setitem(sys.modules, "jaxplan.stats", None)  # import fails: the local fallback
-    assert all(math.isnan(v) for v in sweep.bootstrap_ci([]))
-    assert sweep.bootstrap_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
-    assert sweep.bootstrap_ci([2.0, math.inf, math.nan]) == (2.0, 2.0, 2.0)  # only finite values count
+def test_bootstrap_ci():
+    assert all(math.isnan(v) for v in tables.bootstrap_ci([]))
+    assert tables.bootstrap_ci([0.5, 0.5, 0.5]) == (0.5, 0.5, 0.5)
+    assert tables.bootstrap_ci([2.0, math.inf, math.nan]) == (2.0, 2.0, 2.0)  # only finite values count
     x = np.random.default_rng(1).normal(3.0, 1.0, 200)
-    mean, lo, hi = sweep.bootstrap_ci(x)
+    mean, lo, hi = tables.bootstrap_ci(x)
     assert mean == pytest.approx(x.mean()) and lo < mean < hi and lo < 3.0 < hi and 0.15 < hi - lo < 0.4
-    assert sweep.bootstrap_ci(x) == (mean, lo, hi)  # deterministic
+    assert tables.bootstrap_ci(x) == (mean, lo, hi)  # deterministic
 
 
 class _Tty(io.StringIO):
@@ -370,29 +388,36 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_progress_bar_draws_on_a_tty_and_prints_lines_otherwise():
-    cell = type("C", (), {"label": "dqn paper-5x5 paper"})()
-    data = {"rows": [{"optimal": True}, {"optimal": False}], "timing": {"wall_s": 1.0, "compile_s": 0.0}}
+def test_progress_bar_draws_on_a_tty_and_prints_lines_otherwise(monkeypatch):
+    from jaxplan.training.loggers import Chunk
+
+    monkeypatch.setenv("COLUMNS", "200")  # the redrawn line is cut at the terminal's width
+    from jaxplan.training.state import Metrics
+
+    metrics = Metrics(*(np.zeros((2, 3)) for _ in Metrics._fields))
+    chunk = Chunk(None, metrics, 0, 6, 0, seconds=0.5)
+    chunk = chunk._replace(config=type("Cfg", (), {"log_every": 100})())
     tty = _Tty()
-    bar = sweep.Progress(2, tty)
-    bar.start_call([cell])
-    bar.on_chunk(1, 2)
-    assert "chunk 1/2" in tty.getvalue() and "0/2 cells" in tty.getvalue()
-    bar.cell_done(cell, data)
+    bar = runner.Progress("sweep", [1.0, 1.0], tty)
+    bar.start("dqn paper-5x5 paper", note="compiling")
+    bar.logger()(chunk)
+    assert "row 3/6" in tty.getvalue() and "0/2 cells" in tty.getvalue() and "1,200 env steps/s" in tty.getvalue()
+    bar.finish("optimal 0.50")
     bar.close()
     text = tty.getvalue()
     assert text.count("\r") >= 3 and "1/2 cells" in text and "ETA" in text and text.endswith("\n")
     plain = io.StringIO()
-    bar = sweep.Progress(2, plain)
-    bar.start_call([cell])
-    bar.on_chunk(1, 2)
-    bar.cell_done(cell, data)
+    bar = runner.Progress("sweep", [1.0, 1.0], plain)
+    bar.start("dqn paper-5x5 paper")
+    bar.logger()(chunk)
+    bar.finish("optimal 0.50")
     bar.close()
     lines = plain.getvalue().splitlines()
-    assert len(lines) == 1 and "cell 1/2" in lines[0] and "optimal 0.50" in lines[0] and "\r" not in plain.getvalue()
+    assert len(lines) == 2 and "row 3/6" in lines[0] and "1/2 cells" in lines[1] and "optimal 0.50" in lines[1]
+    assert "\r" not in plain.getvalue()
 
 
 def test_experiments_wrapper_calls_main():
     text = (Path(__file__).parent.parent / "experiments" / "sweep.py").read_text()
-    assert "from jaxplan.sweep import main" in text and "sys.exit(main())" in text
+    assert "from jaxplan.experiments.sweep import main" in text and "sys.exit(main())" in text
     assert os.path.exists(Path(__file__).parent.parent / "Makefile")

@@ -1,5 +1,6 @@
-"""The fused trainer: target updates, the TD target in the loop, determinism, seed independence,
-one compile per static config, the batch driver, finiteness and truncation vs termination.
+"""The fused loop (``jaxplan.training.loop``) and the driver: target updates, the TD target in
+the loop, determinism, seed independence, one compile per static config, the batch driver,
+finiteness and truncation vs termination.
 
 Compiles are the cost here (seconds each), so every test shares a few module-scoped programs
 built from one tiny static config.
@@ -12,13 +13,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import PER_EPISODE, assert_outputs_finite, bitwise_equal
 
 import jaxplan
-import jaxplan.trainer as trainer_mod
-from jaxplan.agents.config import preset
 from jaxplan.agents.replay import Transition
-from jaxplan.env import make_env_params, observe
-from jaxplan.trainer import Trainer, make_train, seed_keys
+from jaxplan.config import preset
+from jaxplan.env import make_env_params, make_params, observe
+from jaxplan.training import loop, make_train, programs, seed_keys
 
 pytestmark = pytest.mark.xdist_group("trainer")
 
@@ -35,85 +36,33 @@ CFG = preset(
 )
 CFG_DOUBLE = CFG.replace(algorithm="double")
 LEARN_STEPS = 12
-PER_EPISODE = ("episode_return", "episode_length", "success_rate", "hazard_rate")
-FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fixed map
-
-
-def _bitwise_equal(x, y) -> bool:
-    x, y = np.asarray(x), np.asarray(y)
-    return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
-
-
-def _leaves_equal(a, b) -> bool:
-    """Bitwise equality of two pytrees (NaN equals NaN; typed keys compared by their data)."""
-    a, b = (jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, t) for t in (a, b))
-    return all(_bitwise_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
-
-
-def _is_key(x) -> bool:
-    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
 def _take(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def _float_leaves(tree):
-    return [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
-
-
-def assert_outputs_finite(result: trainer_mod.TrainResult):
-    """No NaN/inf anywhere, except where the design puts them (and only there)."""
-    state = result.state
-    chex.assert_tree_all_finite((state.params, state.target_params, state.opt_state, result.q_table))
-    chex.assert_tree_all_finite(_float_leaves(state.replace(key=jnp.zeros(()))))  # the whole carry
-    metrics = result.metrics._asdict()
-    for name, value in metrics.items():
-        if name in FIXED_MAP_NAN:
-            assert np.all(np.isnan(value)), name
-        elif name not in PER_EPISODE:
-            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
-    no_episode = np.asarray(metrics["episodes"]) == 0
-    for name in PER_EPISODE:
-        value = np.asarray(metrics[name])
-        assert not np.any(np.isinf(value)), name
-        # NaN by design exactly in the rows where no episode finished.
-        np.testing.assert_array_equal(np.isnan(value), no_episode, err_msg=name)
-    ev = result.evaluation._asdict()
-    for name, value in ev.items():
-        if name != "length_ratio":
-            chex.assert_tree_all_finite(jnp.asarray(value, jnp.float32))
-    # length / BFS length, inf by design where the greedy walk never reaches the goal.
-    ratio, success = np.asarray(ev["length_ratio"]), np.asarray(ev["success"])
-    assert np.all(np.isfinite(ratio[success])) and np.all(np.isinf(ratio[~success]))
-
-
 # --------------------------------------------------------------------------- pieces of one run
 
 
 @pytest.fixture(scope="module")
-def trainer():
-    return Trainer(CFG)
+def init_fn():
+    """jit(loop.init), always called with (key, hparams, env_params) so it traces once."""
+    return jax.jit(functools.partial(loop.init, CFG))
 
 
 @pytest.fixture(scope="module")
-def init_fn(trainer):
-    """jit(Trainer.init), always called with (key, hparams, env_params) so it traces once."""
-    return jax.jit(trainer.init)
+def learn_loop():
+    """LEARN_STEPS calls of loop.learn; returns the params and target params after each."""
 
-
-@pytest.fixture(scope="module")
-def learn_loop(trainer):
-    """LEARN_STEPS calls of Trainer._learn; returns the params and target params after each."""
-
-    def loop(state):
+    def learn_steps(state):
         def body(s, _):
-            s, loss = trainer._learn(s)
+            s, loss = loop.learn(CFG, s)
             return s, (s.params, s.target_params, loss, s.learn_steps)
 
         return jax.lax.scan(body, state, None, length=LEARN_STEPS)
 
-    return jax.jit(loop)
+    return jax.jit(learn_steps)
 
 
 def _start(init_fn, seed=0, **hp_changes):
@@ -139,7 +88,7 @@ def test_init_prefills_without_learning(init_fn):
     assert int(state.env_steps) == CFG.learning_starts
     assert int(state.learn_steps) == 0
     assert int(state.buffer.size) == CFG.learning_starts and int(state.buffer.ptr) == CFG.learning_starts
-    assert _leaves_equal(state.params, state.target_params)
+    assert bitwise_equal(state.params, state.target_params)
     np.testing.assert_allclose(state.v_star, [[0.81, 0.9, 1.0, 0.0]], rtol=1e-6)
     # Another seed: another initial network and another prefill trajectory.
     other = _start(init_fn, seed=1)
@@ -160,13 +109,13 @@ def test_hard_target_changes_exactly_every_period_learn_steps(init_fn, learn_loo
         if k % period == 0:
             last_copied = online
         # Bitwise the online params of the last multiple of the period (the initial ones before).
-        assert _leaves_equal(target, last_copied), k
+        assert bitwise_equal(target, last_copied), k
         # It changes at those steps and only there.
-        assert _leaves_equal(target, previous_target) == (k % period != 0), k
+        assert bitwise_equal(target, previous_target) == (k % period != 0), k
         previous_target = target
     # The online network itself moves at every step.
     for k in range(1, LEARN_STEPS):
-        assert not _leaves_equal(_take(params, k - 1), _take(params, k))
+        assert not bitwise_equal(_take(params, k - 1), _take(params, k))
 
 
 @pytest.mark.parametrize(("period", "tau"), [(1, 0.25), (4, 0.05)])
@@ -179,9 +128,9 @@ def test_soft_target_moves_by_tau_at_update_steps_only(init_fn, learn_loop, peri
         if k % period == 0:
             expected = jax.tree.map(lambda p, t: tau * np.asarray(p) + (1 - tau) * np.asarray(t), online, old)
             jax.tree.map(lambda e, t: np.testing.assert_allclose(t, e, rtol=1e-5, atol=1e-7), expected, target)
-            assert not _leaves_equal(target, online)  # not a hard copy
+            assert not bitwise_equal(target, online)  # not a hard copy
         else:
-            assert _leaves_equal(target, old), k
+            assert bitwise_equal(target, old), k
         old = target
 
 
@@ -197,7 +146,7 @@ def test_learning_rate_is_traced_and_scales_the_first_update(init_fn, learn_loop
 
 
 @pytest.mark.parametrize("double", [False, True])
-def test_loss_bootstraps_only_non_terminated_transitions(init_fn, trainer, double):
+def test_loss_bootstraps_only_non_terminated_transitions(init_fn, double):
     state = _start(init_fn)
     params = state.params
     target = jax.tree.map(lambda x: x * 1.5 + 0.01, params)  # a different target network
@@ -209,9 +158,9 @@ def test_loss_bootstraps_only_non_terminated_transitions(init_fn, trainer, doubl
         terminated=jnp.array([False, True, True, False, False, True]),
     )
     hp = CFG.hyperparams().replace(discount=jnp.float32(0.8), double=jnp.array(double))
-    loss = jax.jit(trainer.loss)(params, target, batch, hp)
+    loss = jax.jit(functools.partial(loop.loss, CFG))(params, target, batch, hp)
 
-    apply = trainer.network.apply
+    apply = loop.parts(CFG).network.apply
     q = np.asarray(apply(params, batch.obs))
     q_next_target = np.asarray(apply(target, batch.next_obs))
     q_next_online = np.asarray(apply(params, batch.next_obs))
@@ -296,15 +245,15 @@ def _hp_batch(lrs, discounts, **extra):
 def driver_runs():
     """jaxplan.train on a fresh compile cache, counting traces of the train function."""
     traces = []
-    original = Trainer.train
+    original = loop.train_one
 
-    def counting(self, key, hparams=None, env_params=None):
-        traces.append(self.config.algorithm)
-        return original(self, key, hparams, env_params)
+    def counting(config, key, hparams=None, env_params=None):
+        traces.append(config.algorithm)
+        return original(config, key, hparams, env_params)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(trainer_mod, "_COMPILED", {})
-        mp.setattr(Trainer, "train", counting)
+        programs.clear()  # a fresh compile cache
+        mp.setattr(loop, "train_one", counting)
         runs = {}
         runs["dqn"] = jaxplan.train(CFG, seeds=3)
         runs["double"] = jaxplan.train(CFG_DOUBLE, seeds=3)
@@ -314,7 +263,7 @@ def driver_runs():
         # A goal-less corridor with a huge time limit: no episode ever ends (same shapes, same program).
         cells = np.zeros((1, 4), np.int8)
         runs["no_episodes"] = jaxplan.train(CFG, seeds=3, env_params=make_env_params(cells, (0, 0), (0, 3), 10**6))
-        compiled = dict(trainer_mod._COMPILED)
+        compiled = [key for key in programs.cached_keys() if key[1] == "train"]
     jax.block_until_ready(runs)
     return runs, traces, compiled
 
@@ -331,18 +280,18 @@ def test_jit_vmap_make_train_works_with_leading_seed_axis(vmapped_runs):
 def test_make_train_traces_once_for_new_batches_of_seeds(vmapped_runs):
     first, _, other, traces = vmapped_runs
     assert len(traces) == 1, "a new batch of seeds retraced make_train"
-    assert not _leaves_equal(first.state.params, other.state.params)
+    assert not bitwise_equal(first.state.params, other.state.params)
 
 
 def test_same_seed_gives_bitwise_identical_results(vmapped_runs, driver_runs):
     first, second, _, _ = vmapped_runs
-    assert _leaves_equal(first.state.params, second.state.params)
-    assert _leaves_equal(first.metrics, second.metrics)
-    assert _leaves_equal(first, second)  # everything: final carry, metrics, evaluation, Q table
+    assert bitwise_equal(first.state.params, second.state.params)
+    assert bitwise_equal(first.metrics, second.metrics)
+    assert bitwise_equal(first, second)  # everything: final carry, metrics, evaluation, Q table
     runs, _, _ = driver_runs
-    assert _leaves_equal(runs["dqn"].state.params, runs["dqn_again"].state.params)
-    assert _leaves_equal(runs["dqn"].metrics, runs["dqn_again"].metrics)
-    assert _leaves_equal(runs["dqn"], runs["dqn_again"])
+    assert bitwise_equal(runs["dqn"].state.params, runs["dqn_again"].state.params)
+    assert bitwise_equal(runs["dqn"].metrics, runs["dqn_again"].metrics)
+    assert bitwise_equal(runs["dqn"], runs["dqn_again"])
 
 
 def test_different_seeds_give_different_params_and_trajectories(vmapped_runs, driver_runs):
@@ -365,7 +314,7 @@ def test_train_returns_leading_seed_axis(driver_runs):
     for leaf in jax.tree.leaves(result.metrics) + jax.tree.leaves(result.evaluation) + [result.q_table]:
         assert leaf.shape[0] == 3
     assert result.metrics.loss.shape == (3, CFG.num_rows)
-    assert result.state.buffer.data.obs.shape == (3, CFG.buffer_size, *Trainer(CFG).obs_shape)
+    assert result.state.buffer.data.obs.shape == (3, CFG.buffer_size, *loop.parts(CFG).obs_shape)
 
 
 def test_dqn_and_double_share_one_compiled_program(driver_runs):
@@ -417,7 +366,7 @@ def test_train_rejects_bad_seed_counts():
 def test_evaluate_matches_the_result_evaluation(driver_runs):
     result = driver_runs[0]["dqn"]
     evaluation = jaxplan.evaluate(CFG, result)
-    assert _leaves_equal(evaluation, result.evaluation)
+    assert bitwise_equal(evaluation, result.evaluation)
 
 
 def test_train_accepts_int_seeds_and_typed_keys():
@@ -436,16 +385,15 @@ def test_row_noise_slots_lie_in_the_filled_part_of_the_buffer_at_every_update():
     # A buffer still filling during the row (8 slots after the prefill, 4 more per cycle, capacity
     # 30): each cycle's slots must be below that cycle's size and reach up to it.
     cfg = CFG.replace(buffer_size=30, batch_size=8, learning_starts=8, train_freq=4, log_every=40, total_steps=48)
-    trainer = Trainer(cfg)
-    state = jax.jit(trainer.init)(jax.random.key(0))
+    state = jax.jit(functools.partial(loop.init, cfg))(jax.random.key(0))
     assert int(state.buffer.size) == 8
 
     def cycles(state, key):
-        noise = trainer._row_noise(key, state.buffer)
+        noise = loop.row_noise(cfg, key, state.buffer)
 
         def body(s, n):
-            s, _ = jax.lax.scan(trainer._act, s, n.act)
-            return trainer._learn(s, n.slots)[0], (s.buffer.size, n.slots.max())
+            s, _ = jax.lax.scan(functools.partial(loop.act, cfg), s, n.act)
+            return loop.learn(cfg, s, n.slots)[0], (s.buffer.size, n.slots.max())
 
         return jax.lax.scan(body, state, noise)[1]
 
@@ -454,3 +402,40 @@ def test_row_noise_slots_lie_in_the_filled_part_of_the_buffer_at_every_update():
     np.testing.assert_array_equal(np.asarray(sizes)[0], expected)  # the size the noise assumed
     assert np.all(np.asarray(max_slots) < expected)
     np.testing.assert_array_equal(np.asarray(max_slots).max(axis=0), expected - 1)
+
+
+def test_driver_refuses_bad_inputs_before_compiling():
+    """Every check runs in plain Python: the one-line message names the input and the rule."""
+    from jaxplan.env.random_maps import make_distribution
+    from jaxplan.training import driver
+
+    before = programs.cached_keys()
+    hp = CFG.hyperparams()
+    env = make_env_params(*_corridor(), max_steps=CFG.max_steps)
+    cases = [
+        (dict(hparams=hp.replace(lr=jnp.zeros(2))), r"hparams\.lr: shape \(2,\); rule: \(\) for every seed, or \(3,"),
+        (dict(env_params=make_params("paper-5x5")), r"env_params\.cells: shape \(5, 5\); rule: \(1, 4\)"),
+        (dict(env_params=make_distribution()), "env_params: a MapDistribution; rule: EnvParams for this config"),
+        (dict(keys=seed_keys(0, 2)), r"keys: shape \(2,\); rule: one typed key per seed"),
+        (dict(chunk_rows=0), "chunk_rows: 0; rule: a positive integer"),
+        (dict(devices=0), "devices: 0; rule: 1 <= devices"),
+        (dict(devices=[]), "devices: an empty list"),
+        (dict(resume=True), "resume: True without out_dir"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message):
+            jaxplan.train(CFG, seeds=3, **kwargs)
+    with pytest.raises(ValueError, match="a random-map config takes a MapDistribution"):
+        driver.train(preset("dqn", "default", map="random-5x5", obs_mode="grid", network="cnn"), 2, env_params=env)
+    assert programs.cached_keys() == before  # nothing was built, let alone compiled
+
+
+def test_program_cache_is_bounded_and_drops_the_least_recently_used(monkeypatch):
+    monkeypatch.setattr(programs, "CACHE_SIZE", 3)
+    monkeypatch.setattr(programs, "_PROGRAMS", type(programs._PROGRAMS)())
+    built = []
+    for name in ("a", "b", "c"):
+        programs.program((name,), lambda name=name: built.append(name) or name)
+    assert programs.program(("a",), lambda: "again") == "a"  # cached, and now the most recent
+    programs.program(("d",), lambda: built.append("d") or "d")
+    assert programs.cached_keys() == [("c",), ("a",), ("d",)] and built == ["a", "b", "c", "d"]

@@ -1,6 +1,5 @@
-"""The learners: configuration, Q-networks, TD losses, replay and the epsilon-greedy actor."""
+"""The learner's parts: Q-networks, TD losses, replay, noise and the epsilon-greedy actor."""
 
-from jaxplan.agents.config import ALGORITHMS, PRESETS, Config, HyperParams, preset
 from jaxplan.agents.losses import double_q_learning_td, q_learning_td, td_error
 from jaxplan.agents.networks import QNetwork, QTable, make_network
 from jaxplan.agents.noise import uniform_index, unit_uniform
@@ -16,10 +15,6 @@ from jaxplan.agents.replay import (
 )
 
 __all__ = [
-    "ALGORITHMS",
-    "PRESETS",
-    "Config",
-    "HyperParams",
     "QNetwork",
     "QTable",
     "Replay",
@@ -29,7 +24,6 @@ __all__ = [
     "epsilon_greedy_uniform",
     "linear_epsilon",
     "make_network",
-    "preset",
     "q_learning_td",
     "replay_add",
     "replay_gather",

@@ -28,7 +28,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
 
-from jaxplan import stats  # noqa: E402
+from jaxplan.report import stats  # noqa: E402
 
 DPI = 100
 FIGSIZES: dict[str, tuple[float, float]] = {  # inches (width, height)
@@ -95,7 +95,7 @@ def _save(fig, path: str | os.PathLike) -> str:
     return str(path)
 
 
-def _band(ax, s: Series, linestyle: str = "-", label: str | None = None, seed: int = 0) -> None:
+def band(ax, s: Series, linestyle: str = "-", label: str | None = None, seed: int = 0) -> None:
     """Mean across seeds and its 95% bootstrap band (NaNs, e.g. "no successful seed", skipped)."""
     y = np.asarray(s.y, dtype=np.float64)
     with np.errstate(all="ignore"):
@@ -127,7 +127,7 @@ def _algo_legend(fig, names: Sequence[str], extra: Sequence = (), n: int | None 
 # --------------------------------------------------------------------------- the map
 
 
-def _draw_grid(ax, cells: np.ndarray, start, goal, agent: bool = True) -> None:
+def draw_grid(ax, cells: np.ndarray, start, goal, agent: bool = True) -> None:
     """The grid world as the paper's Tkinter window draws it: white cells, black hazards,
     a yellow goal circle, a red agent square (walls, absent in the paper, dark gray)."""
     cells = np.asarray(cells)
@@ -179,7 +179,7 @@ def figure_map(path, cells, start, goal, name: str = "map", shortest: np.ndarray
     """Fig. 4: the environment: agent, hazards and goal (and, dashed, a BFS-shortest path)."""
     cells = np.asarray(cells)
     fig, (ax,) = _new("map")
-    _draw_grid(ax, cells, start, goal)
+    draw_grid(ax, cells, start, goal)
     handles = _map_legend_handles(bool((cells == WALL).any()))
     if shortest is not None:
         sp = np.asarray(shortest)
@@ -225,7 +225,7 @@ def figure_paths(path, cells, start, goal, runs: Sequence[Paths], shortest: np.n
     fig, axes = _new("paths", ncols=len(runs))
     sp = np.asarray(shortest)
     for ax, run in zip(axes, runs, strict=True):
-        _draw_grid(ax, cells, start, goal)
+        draw_grid(ax, cells, start, goal)
         ax.plot(sp[:, 1], sp[:, 0], "--", color="tab:green", lw=1.5, zorder=1)
         n = len(run.lengths)
         color = COLORS.get(run.name, "tab:purple")
@@ -267,7 +267,7 @@ def figure_cost(path, runs: Sequence[Series], ylabel: str, title: str = "", log:
     """Figs. 7-8: the cost (TD loss) curve of each algorithm in its own panel, shared y axis."""
     fig, axes = _new("cost", ncols=len(runs), sharey=True)
     for i, (ax, s) in enumerate(zip(axes, runs, strict=True)):
-        _band(ax, s, seed=i)
+        band(ax, s, seed=i)
         fig_no = "Fig. 7" if s.name == "dqn" else ("Fig. 8" if s.name == "double_dueling" else "")
         ax.set_title(f"{s.text}" + (f" (cf. paper {fig_no})" if fig_no else ""), fontsize=10)
         _steps_axis(ax)
@@ -296,7 +296,7 @@ def figure_q_estimate(
     """
     fig, (ax1, ax2) = _new("q_estimate", ncols=2)
     for i, s in enumerate(q_start):
-        _band(ax1, s, seed=i)
+        band(ax1, s, seed=i)
     ax1.axhline(v_start, color="black", ls="--", lw=1.2)
     ax1.text(
         0.01, v_start, f" exact V*(start) = {v_start:.4f}", transform=ax1.get_yaxis_transform(), va="bottom", fontsize=8
@@ -304,9 +304,9 @@ def figure_q_estimate(
     ax1.set_title("Greedy value of the start state vs exact V*(start)", fontsize=10)
     ax1.set_ylabel("max_a Q(start, a)  (discounted return)")
     for i, s in enumerate(q_running):
-        _band(ax2, s, seed=10 + i)
+        band(ax2, s, seed=10 + i)
     for i, s in enumerate(v_running):
-        _band(ax2, s, linestyle="--", seed=20 + i)
+        band(ax2, s, linestyle="--", seed=20 + i)
     ax2.set_title("Running Q estimate (solid) vs same average of exact V* (dashed)", fontsize=10)
     ax2.set_ylabel("running mean over visited s_t (disc. return)")
     for ax in (ax1, ax2):
@@ -322,9 +322,9 @@ def figure_bias(path, bias_start: Sequence[Series], bias_mean: Sequence[Series],
     averaged over the non-terminal cells. Above zero is overestimation."""
     fig, (ax1, ax2) = _new("bias", ncols=2, sharey=True)
     for i, s in enumerate(bias_start):
-        _band(ax1, s, seed=i)
+        band(ax1, s, seed=i)
     for i, s in enumerate(bias_mean):
-        _band(ax2, s, seed=10 + i)
+        band(ax2, s, seed=10 + i)
     ax1.set_title("At the start state: max_a Q(s0, a) - V*(s0)", fontsize=10)
     ax2.set_title("Averaged over non-terminal cells: mean_s [max_a Q(s, a) - V*(s)]", fontsize=10)
     ax1.set_ylabel("bias (discounted return; > 0 overestimates)")
@@ -343,14 +343,14 @@ def figure_success(
     path length over the BFS optimum among seeds whose greedy walk reaches the goal (right)."""
     fig, (ax1, ax2) = _new("success", ncols=2)
     for i, s in enumerate(success):
-        _band(ax1, s, seed=i)
+        band(ax1, s, seed=i)
     for i, s in enumerate(optimal):
-        _band(ax1, s, linestyle=":", seed=10 + i)
+        band(ax1, s, linestyle=":", seed=10 + i)
     ax1.set_ylim(-0.03, 1.03)
     ax1.set_ylabel("fraction of seeds")
     ax1.set_title("Greedy walk from the start: reaches the goal (solid), optimally (dotted)", fontsize=10)
     for i, s in enumerate(ratio):
-        _band(ax2, s, seed=20 + i)
+        band(ax2, s, seed=20 + i)
     ax2.axhline(1.0, color="black", lw=0.8, ls="--")
     ax2.set_ylabel("greedy path length / BFS length (moves / moves)")
     ax2.set_title("Path-length ratio, over the seeds that reach the goal (1 = optimal)", fontsize=10)

@@ -14,8 +14,14 @@ Fields fall in two groups:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import difflib
+import json
 import math
+import os
+import re
+from pathlib import Path
 from typing import Any
 
 import chex
@@ -28,7 +34,8 @@ from jaxplan.env.gridworld import settings_problems
 from jaxplan.env.maps import format_problems
 from jaxplan.env.random_maps import distribution_problems, random_map_shape
 
-ALGORITHMS = ("dqn", "double", "dueling", "double_dueling", "tabular")
+DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")  # the paper's four learners
+ALGORITHMS = (*DQN_ALGORITHMS, "tabular")
 ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}
 NETWORKS = ("mlp", "cnn", "vin", "table")
 LOSSES = ("mse", "huber")
@@ -282,6 +289,12 @@ class Config:
         return d
 
 
+def fit_total_steps(steps: int, learning_starts: int, log_every: int) -> int:
+    """The ``total_steps`` nearest ``steps`` that a config allows: ``learning_starts`` plus a
+    positive whole number of ``log_every`` rows."""
+    return learning_starts + max(1, round((steps - learning_starts) / log_every)) * log_every
+
+
 def field_names() -> tuple[str, ...]:
     """Names of the config's fields."""
     return tuple(f.name for f in dataclasses.fields(Config))
@@ -389,6 +402,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
     if name not in PRESETS:
         raise ValueError(f"preset: {name!r} is unknown; rule: one of {', '.join(PRESETS)}")
     algorithm = ALIASES.get(algorithm, algorithm)
+    base: dict[str, Any]
     if algorithm == "tabular":
         base = dict(_TABULAR)
         if name == "paper":
@@ -398,8 +412,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
     if name == "default" and _free_cells(overrides.get("map", Config.map)) > LARGE_MAP_CELLS:
         base.update(_DEFAULT_LARGE)
         # Keep the budget a whole number of rows after this preset's own prefill.
-        rows = round((base["total_steps"] - base["learning_starts"]) / base["log_every"])
-        base["total_steps"] = base["learning_starts"] + rows * base["log_every"]
+        base["total_steps"] = fit_total_steps(base["total_steps"], base["learning_starts"], base["log_every"])
     unknown = sorted(set(overrides) - set(field_names()))
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
@@ -413,4 +426,134 @@ def _free_cells(map_name) -> int:
     from jaxplan.env.constants import EMPTY
 
     grid_map, problems = check_map(map_name)
-    return 0 if problems else int((grid_map.cells == EMPTY).sum())
+    return 0 if problems or grid_map is None else int((grid_map.cells == EMPTY).sum())
+
+
+# --------------------------------------------------------------------------- fields from text and files
+
+
+def check_field(name: str) -> None:
+    """A ``ValueError`` naming ``name`` (and the closest field) unless it is a config field."""
+    names = field_names()
+    if name not in names:
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        raise ValueError(f"{name}: unknown config key{hint} (keys: {', '.join(names)})")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def coerce(name: str, value: Any) -> Any:
+    """``value`` as the type of config field ``name``: a string from a command line (``1e4``,
+    ``10_000``, ``3e-4``, ``true``, ``64,64``, ``64x64``, ``[64, 64]``, ``none``) or a number, bool,
+    list or string from a JSON / TOML file. A ``ValueError`` names the field, the value, the rule
+    and an example otherwise (field values are validated later, by ``Config``)."""
+    check_field(name)
+    default = next(f.default for f in dataclasses.fields(Config) if f.name == name)
+    text = value.strip().replace("_", "") if isinstance(value, str) else None  # 10_000 reads as 10000
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        if text is not None and text.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+            return text.lower() in ("1", "true", "yes", "on")
+        raise ValueError(f"{name}: {value!r} is not a boolean; rule: true or false")
+    if isinstance(default, int):
+        number = value
+        if text is not None:
+            with contextlib.suppress(ValueError):
+                number = float(text)
+            with contextlib.suppress(ValueError):
+                number = int(text)
+        if _is_int(number):
+            return number
+        if isinstance(number, float) and math.isfinite(number) and number.is_integer():
+            return int(number)
+        example = int(number) if isinstance(number, float) and math.isfinite(number) else 1000
+        raise ValueError(f"{name}: {value!r} is not an integer; e.g. {name}={example}")
+    if isinstance(default, float):
+        if _is_int(value) or isinstance(value, float):
+            return float(value)
+        if text is not None:
+            with contextlib.suppress(ValueError):
+                return float(text)
+        raise ValueError(f"{name}: {value!r} is not a number; e.g. {name}=3e-4")
+    if isinstance(default, tuple):
+        if _is_int(value):
+            return (value,)
+        if isinstance(value, (list, tuple)) and all(_is_int(v) for v in value):
+            return tuple(value)
+        if text is not None:
+            inner = text.strip("()[] ")
+            if inner.lower() in ("", "none"):
+                return ()
+            with contextlib.suppress(ValueError):
+                return tuple(int(part) for part in re.split(r"[x,\s]+", inner) if part)
+        raise ValueError(f"{name}: {value!r} is not a list of integers; e.g. {name}=64,64")
+    if isinstance(value, str):
+        return value
+    raise ValueError(f"{name}: {value!r} is not a string; e.g. {name}={default}")
+
+
+def read_table(path: str | os.PathLike, what: str) -> dict:
+    """The object in a ``.json`` or ``.toml`` file; a one-line ``ValueError`` starting with
+    ``what:`` when it cannot be read, does not parse or is not an object."""
+    path = Path(path)
+    kind = {".json": "JSON", ".toml": "TOML"}.get(path.suffix.lower())
+    if kind is None:
+        raise ValueError(f"{what}: {path.name!r}; rule: a .toml or .json file")
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ValueError(f"{what}: cannot read {str(path)!r} ({e.strerror or e})") from None
+    try:
+        if kind == "TOML":
+            try:
+                import tomllib
+            except ModuleNotFoundError:  # Python 3.10
+                raise ValueError(f"{what}: TOML needs Python 3.11+ (tomllib); fix: use a JSON file") from None
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text)
+    except ValueError as e:
+        if str(e).startswith(f"{what}:"):
+            raise
+        raise ValueError(f"{what}: {str(path)!r} is not valid {kind} ({e})".replace("\n", " ")) from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{what}: {str(path)!r} must hold a table/object at the top level")
+    return data
+
+
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``['lr=3e-4', 'hidden=64,64']`` -> typed overrides (``coerce``); a ``ValueError`` otherwise."""
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise ValueError(f"--set: {item!r} is not key=value; e.g. --set lr=3e-4")
+        out[key] = coerce(key, text)
+    return out
+
+
+def build(
+    algorithm: str | None = None,
+    preset_name: str | None = None,
+    map_name: str | None = None,
+    config_file: str | os.PathLike | None = None,
+    sets: list[str] | None = None,
+) -> Config:
+    """A ``Config`` from what a user gives: the preset (default ``default``) for the algorithm
+    (default the file's, else ``double_dueling``), then the fields of ``config_file`` (JSON or
+    TOML, or a run's ``config.json``), then ``map_name``, then the ``KEY=VALUE`` items of ``sets``."""
+    data = read_table(config_file, "config") if config_file else {}
+    if isinstance(data.get("config"), dict):  # a run's config.json
+        data = data["config"]
+    fields = {key: coerce(key, value) for key, value in data.items()}
+    file_algorithm = fields.pop("algorithm", None)
+    if map_name is not None:
+        fields["map"] = map_name
+    fields.update(parse_sets(sets or []))
+    algorithm = fields.pop("algorithm", None) or algorithm or file_algorithm or "double_dueling"
+    return preset(algorithm, preset_name or "default", **fields)

@@ -1,5 +1,5 @@
 """Rendering: a PNG of a map with the greedy path and the learned Q, a GIF of an episode, and
-the entry points of ``jaxplan render`` and ``jaxplan view``.
+the scenes ``jaxplan render`` and ``jaxplan view`` show.
 
 Cells are drawn like the paper's Fig. 4: a red square for the agent (at the start), black
 squares for hazards, a yellow circle for the goal; walls are dark grey.
@@ -14,14 +14,12 @@ Two layers, so the map can be drawn without matplotlib:
 
 The functions take a layout as a ``GridMap``, an ``EnvParams`` (one map, no batch axis) or a
 preset name / ASCII map, and Q tables as (H, W, 4) array-likes (numpy or JAX). The greedy
-walk is recomputed in numpy (``greedy_path``) with the env's rule (``jaxplan.env.dynamics``).
-Nothing here imports tkinter.
+walk is ``planning.greedy_rollout``'s, trimmed where it ends (``greedy_path``). Nothing here
+imports tkinter or the viewer (``jaxplan.report.viewer`` imports this module).
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 import textwrap
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -30,6 +28,7 @@ import numpy as np
 
 from jaxplan.env import constants as C
 from jaxplan.env.maps import GridMap, get_map
+from jaxplan.errors import one_line
 
 # --------------------------------------------------------------------------- colours
 
@@ -120,14 +119,20 @@ class Walk(NamedTuple):
 
 
 def greedy_path(layout, policy, start=None, max_steps: int | None = None) -> Walk:
-    """Walk greedily from ``start`` (default: the map's start) with the env's one-step rule.
+    """Walk greedily from ``start`` (default: the map's start) with ``planning.greedy_rollout``.
 
     ``policy`` is a Q table (H, W, 4) (ties go to the lowest action, as ``jnp.argmax``) or an
     action table (H, W). The walk ends on the goal or a hazard; a deterministic walk that
     revisits a cell loops forever, so it stops there (outcome ``"loop"``, the repeated cell
     included). ``max_steps`` (default H*W, as ``planning.greedy_rollout``) caps the moves.
-    Positions agree with ``planning.greedy_rollout`` up to its termination.
     """
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan import planning
+    from jaxplan.env import make_env_params
+    from jaxplan.training.programs import program
+
     lay = as_layout(layout)
     h, w = lay.cells.shape
     table = np.asarray(policy)
@@ -136,29 +141,20 @@ def greedy_path(layout, policy, start=None, max_steps: int | None = None) -> Wal
     if table.shape != (h, w):
         raise ValueError(f"policy: shape {table.shape}; rule: a Q table (H, W, 4) or an action table {(h, w)}")
     max_steps = h * w if max_steps is None else int(max_steps)
-    pos = lay.start if start is None else tuple(int(v) for v in start)
-    positions, seen = [pos], {pos}
-    outcome = "timeout"
-    for _ in range(max_steps):
-        dr, dc = C.MOVES[int(table[pos])]
-        target = (pos[0] + int(dr), pos[1] + int(dc))
-        inside = 0 <= target[0] < h and 0 <= target[1] < w
-        if inside and lay.cells[target] != C.WALL:
-            pos = target
-        positions.append(pos)
-        cell = lay.cells[pos]
-        if cell == C.GOAL:
-            outcome = "goal"
-            break
-        if cell == C.HAZARD:
-            outcome = "hazard"
-            break
-        if pos in seen:
-            outcome = "loop"
-            break
+    walk_fn = program(("greedy_walk",), lambda: jax.jit(planning.greedy_rollout, static_argnums=3))
+    start = lay.start if start is None else tuple(int(v) for v in start)
+    params = make_env_params(lay.cells, lay.start, lay.goal)
+    walk = jax.device_get(walk_fn(jnp.asarray(table, jnp.int32), params, jnp.asarray(start, jnp.int32), max_steps))
+    ended = bool(walk.reached_goal or walk.hit_hazard)
+    end = int(walk.length) if ended else max_steps
+    positions = np.asarray(walk.path, np.int32)[: end + 1]
+    seen: set[tuple[int, int]] = set()
+    for i, pos in enumerate(map(tuple, positions.tolist())):
+        if pos in seen:  # a deterministic walk that repeats a cell never ends
+            return Walk(positions[: i + 1], "loop", i)
         seen.add(pos)
-    arr = np.asarray(positions, dtype=np.int32).reshape(-1, 2)
-    return Walk(arr, outcome, len(positions) - 1)
+    outcome = "goal" if walk.reached_goal else ("hazard" if walk.hit_hazard else "timeout")
+    return Walk(positions, outcome, end)
 
 
 def episode_positions(positions, length: int | None = None) -> np.ndarray:
@@ -579,149 +575,36 @@ def _take(tree, i: int):
 
 
 def scene_for_model(model_dir: str, seed_index: int = 0, map_name: str | None = None) -> Scene:
-    """The greedy policy of a saved model (``jaxplan.checkpoint.load_model(path) -> (config, state)``).
+    """The greedy policy of one seed of a saved model (``jaxplan.training.checkpoint.load_run``);
+    ``map_name`` evaluates the network on another map of the same shape."""
+    from jaxplan.env import make_params
+    from jaxplan.training.checkpoint import load_run
+    from jaxplan.training.loop import q_values
 
-    ``state`` may be a ``TrainState`` (or anything with ``params`` and ``env_params``), with
-    or without a leading seed axis (``seed_index`` picks one), or a ``TrainResult`` (its
-    ``q_table`` is used). ``map_name`` evaluates the network on another map of the same shape.
-    """
     try:
-        from jaxplan.checkpoint import load_model
-    except ImportError as e:
-        raise ValueError(
-            f"--model: loading models needs jaxplan.checkpoint ({e}); fix: use --map NAME --policy optimal"
-        ) from None
-    try:
-        config, state = load_model(model_dir)
+        run = load_run(model_dir)
     except (ValueError, OSError) as e:
-        raise ValueError(f"--model: {model_dir}: {_first_line(e)}") from None
-    except Exception as e:  # the checkpoint module's own errors: still one line, naming the folder
-        raise ValueError(f"--model: {model_dir}: {type(e).__name__}: {_first_line(e)}") from None
-    if hasattr(state, "state") and hasattr(state, "q_table"):  # a TrainResult
-        net_params, env_params, q_direct = state.state.params, state.state.env_params, state.q_table
-    else:
-        net_params, env_params, q_direct = state.params, state.env_params, None
-    batched = np.ndim(env_params.cells) == 3
-    n = int(np.shape(env_params.cells)[0]) if batched else 1
+        raise ValueError(f"--model: {model_dir}: {one_line(e)}") from None
+    config, state = run.config, run.state
+    n = int(np.shape(state.env_steps)[0])
     if not 0 <= seed_index < n:
         raise ValueError(f"--seed-index: {seed_index}; rule: 0 <= index < {n} (seeds in the model)")
-    if batched:
-        net_params, env_params = _take(net_params, seed_index), _take(env_params, seed_index)
-        q_direct = None if q_direct is None else np.asarray(q_direct)[seed_index]
-    if map_name is not None:
-        from jaxplan.env import make_params
-
-        other = make_params(map_name, int(np.asarray(env_params.max_steps)))
-        if tuple(other.cells.shape) != tuple(np.shape(env_params.cells)):
+    net_params = _take(state.params, seed_index)
+    if config.random_maps and map_name is None:
+        raise ValueError(f"--map: {config.map} draws a new map every episode; fix: pass --map with a map of that size")
+    if map_name is None:
+        env_params = _take(state.env_params, seed_index)
+    else:
+        env_params = make_params(map_name, config.max_steps)
+        if tuple(env_params.cells.shape) != tuple(config.map_shape):
+            h, w = config.map_shape
             raise ValueError(
-                f"--map: {map_name!r} is {other.cells.shape[0]}x{other.cells.shape[1]}; rule: the model's map shape"
-                f" {np.shape(env_params.cells)[0]}x{np.shape(env_params.cells)[1]}; fix: drop --map or pick that size"
+                f"--map: {map_name!r} is {env_params.cells.shape[0]}x{env_params.cells.shape[1]}; rule: the model's"
+                f" map shape {h}x{w}; fix: drop --map or pick that size"
             )
-        env_params, q_direct = other, None
-    if q_direct is None:
-        from jaxplan.trainer import Trainer
-
-        q_direct = Trainer(config).q_values(net_params, env_params)
-    q = np.asarray(q_direct, dtype=np.float64)
+    q = np.asarray(q_values(config, net_params, env_params), dtype=np.float64)
     lay = as_layout(env_params)
-    name = map_name or getattr(config, "map", "custom")
-    if isinstance(name, str) and "\n" not in name:
+    name = map_name or config.map
+    if "\n" not in name:
         lay = lay._replace(name=name)
-    algo = getattr(config, "algorithm", "model")
-    return Scene(lay, q, greedy_path(lay, q), f"{algo} (seed {seed_index})" if batched else str(algo))
-
-
-def _add_source_args(parser: argparse.ArgumentParser) -> None:
-    src = parser.add_argument_group("what to show")
-    src.add_argument("--model", metavar="DIR", help="a saved model folder (jaxplan.checkpoint.load_model)")
-    src.add_argument(
-        "--map",
-        metavar="NAME",
-        help="a preset map name or an ASCII map (default paper-5x5); with --model, another map of the same shape",
-    )
-    src.add_argument(
-        "--policy",
-        choices=POLICIES,
-        help="without --model: optimal (greedy on Q* by value iteration, the default), shortest (BFS path), none",
-    )
-    src.add_argument("--discount", type=float, default=0.9, help="discount of value iteration (default 0.9)")
-    src.add_argument("--seed-index", type=int, default=0, help="which seed of a multi-seed model (default 0)")
-
-
-def _scene_from_args(args: argparse.Namespace) -> Scene:
-    if args.model is not None:
-        if args.policy is not None:
-            raise ValueError("--policy: only without --model; rule: a model shows its own greedy policy")
-        return scene_for_model(args.model, args.seed_index, args.map)
-    return scene_for_policy(args.map or "paper-5x5", args.policy or "optimal", args.discount)
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip() or type(e).__name__
-    return text.splitlines()[0] if len(text.splitlines()) == 1 else " ".join(s.strip() for s in text.splitlines())
-
-
-# --------------------------------------------------------------------------- CLI entry points
-
-
-def render_parser(prog: str = "jaxplan render") -> argparse.ArgumentParser:
-    """The arguments of ``jaxplan render``."""
-    p = argparse.ArgumentParser(
-        prog=prog,
-        description="Render a map with a policy's greedy path: a PNG with the Q heat map and arrows, and/or an"
-        " animated GIF of the episode.",
-    )
-    _add_source_args(p)
-    out = p.add_argument_group("output")
-    out.add_argument("--out", metavar="FILE.png", help="write the PNG here")
-    out.add_argument("--gif", metavar="FILE.gif", help="write the episode's animated GIF here")
-    out.add_argument("--title", help="the PNG's title (default: map name and what the walk did)")
-    out.add_argument("--dpi", type=int, default=100, help="PNG resolution (default 100)")
-    out.add_argument("--fps", type=float, default=4.0, help="GIF frames per second (default 4)")
-    out.add_argument("--cell-px", type=int, default=32, help="GIF pixels per cell (default 32)")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``jaxplan render``: write a PNG (``--out``) and/or a GIF (``--gif``). Returns the exit code."""
-    parser = render_parser()
-    args = parser.parse_args(argv)
-    try:
-        if args.out is None and args.gif is None:
-            raise ValueError("nothing to write; fix: give --out FILE.png and/or --gif FILE.gif")
-        if args.dpi <= 0 or args.fps <= 0 or args.cell_px < 4:
-            raise ValueError("--dpi, --fps: > 0 and --cell-px: >= 4")
-        scene = _scene_from_args(args)
-        title = args.title
-        if title is None:
-            title = f"{scene.layout.name}, {scene.label}: {scene.walk.describe()}"
-        if args.out is not None:
-            written = render_map_png(
-                scene.layout, args.out, scene.q_table, scene.walk.positions, title=title, dpi=args.dpi
-            )
-            print(f"wrote {written}")
-        if args.gif is not None:
-            written = render_episode_gif(
-                scene.layout,
-                scene.walk.positions,
-                args.gif,
-                fps=args.fps,
-                cell_px=args.cell_px,
-                length=scene.walk.moves,
-            )
-            print(f"wrote {written} ({scene.walk.moves + 1} frames)")
-    except (ValueError, TypeError, OSError) as e:
-        print(f"{parser.prog}: error: {_first_line(e)}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def view_main(argv: list[str] | None = None) -> int:
-    """``jaxplan view``: a live Tk window animating the greedy walk (see ``jaxplan.viewer``)."""
-    from jaxplan import viewer
-
-    return viewer.main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return Scene(lay, q, greedy_path(lay, q), f"{config.algorithm} (seed {seed_index})")

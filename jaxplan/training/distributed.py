@@ -10,9 +10,9 @@ Coordinator settings come from the usual variables (``JAX_COORDINATOR_ADDRESS``,
 Two processes on one machine::
 
     JAX_COORDINATOR_ADDRESS=localhost:12355 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=0 \\
-        python -m jaxplan.distributed --seeds 64 --out results/multihost &
+        python -m jaxplan.training.distributed --seeds 64 --out results/multihost &
     JAX_COORDINATOR_ADDRESS=localhost:12355 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=1 \\
-        python -m jaxplan.distributed --seeds 64 --out results/multihost
+        python -m jaxplan.training.distributed --seeds 64 --out results/multihost
 """
 
 from __future__ import annotations
@@ -22,12 +22,17 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
 
-from jaxplan.agents.config import Config, preset
-from jaxplan.trainer import TrainResult, seed_keys, train
+from jaxplan.config import Config, preset
+from jaxplan.training.checkpoint import keys_to_data
+from jaxplan.training.driver import train
+from jaxplan.training.files import atomic_path, atomic_write
+from jaxplan.training.loop import seed_keys
+from jaxplan.training.state import TrainResult
 
 ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
 
@@ -67,31 +72,23 @@ def train_multiprocess(config: Config, seeds: int, seed: int = 0) -> TrainResult
     if n_proc == 1:
         return train(config, seeds=seeds, keys=keys)
     per = -(-seeds // n_proc)
-    start, stop = process_share(seeds, pid, n_proc)
+    start, _ = process_share(seeds, pid, n_proc)
     local = np.arange(start, start + per) % seeds  # pad a short share with repeats; dropped below
     result = train(config, seeds=per, keys=keys[local])
     from jax.experimental import multihost_utils
 
-    host = jax.tree.map(np.asarray, _without_keys(result))
+    host = jax.tree.map(np.asarray, keys_to_data(result))  # typed keys as key data: gatherable, savable
     gathered = multihost_utils.process_allgather(host, tiled=True)
-    del stop
     return jax.tree.map(lambda x: np.asarray(x)[:seeds], gathered)
-
-
-def _without_keys(result: TrainResult) -> TrainResult:
-    """The result with typed keys replaced by their raw key data (gatherable, savable)."""
-    return result._replace(state=result.state.replace(key=jax.random.key_data(result.state.key)))
 
 
 def save_result(result: TrainResult, path: Path) -> None:
     """Write the metrics and the final evaluation to one ``.npz`` (atomically)."""
-    arrays = {f"metrics.{k}": np.asarray(v) for k, v in result.metrics._asdict().items()}
+    arrays: dict[str, Any] = {f"metrics.{k}": np.asarray(v) for k, v in result.metrics._asdict().items()}
     arrays.update({f"evaluation.{k}": np.asarray(v) for k, v in result.evaluation._asdict().items()})
     arrays["q_table"] = np.asarray(result.q_table)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
 
 
 def main(argv=None) -> int:
@@ -124,7 +121,7 @@ def main(argv=None) -> int:
             "optimal": float(np.mean(result.evaluation.optimal)),
             "config": config.to_dict(),
         }
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        atomic_write(out / "summary.json", json.dumps(summary, indent=2))
         print(json.dumps({k: summary[k] for k in ("processes", "seeds", "success", "optimal")}))
     return 0
 

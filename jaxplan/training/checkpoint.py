@@ -1,43 +1,36 @@
-"""Checkpoints, resume and saved models.
+"""Save and restore a driver's run: checkpoints after each chunk, resume, saved models.
 
-``train_chunked`` is ``jaxplan.trainer.train`` run in chunks of the compiled scan: it jits
-``vmap(Trainer.init)`` once and ``vmap(lambda s: Trainer.run(s, chunk_rows))`` once (plus one
-program for a shorter last chunk, if ``chunk_rows`` does not divide the rows), and after each
-chunk writes the whole batched ``TrainState`` and the metrics so far to ``OUT/checkpoints``.
-The result has the fields of ``TrainResult`` and, measured on CPU, equals the one-shot
-``train`` bitwise (the scan bodies are the same programs); a resumed run equals an
-uninterrupted one bitwise.
-
-Layout of a run folder::
+Layout of a run folder (``jaxplan.training.driver.train(..., out_dir=OUT)``)::
 
     OUT/config.json                  the run: config, seeds, seed, hash, versions (+ the model's checksum)
     OUT/checkpoints/ckpt_000004.msgpack   state + metrics after 4 rows (flax msgpack)
     OUT/checkpoints/ckpt_000004.json      sidecar: rows, config hash, versions, payload sha256
-    OUT/model.msgpack                final state + metrics, loaded by ``load_model``
+    OUT/model.msgpack                final state + metrics, loaded by ``load_run``
+    OUT/metrics.csv                  every metrics row of every seed (``loggers.CSVLogger``)
 
-Every file is written atomically (temporary file in the same folder, flush, fsync,
-``os.replace``); the payload goes first and its sidecar last, so a sidecar names a complete
-payload. On resume the newest checkpoint whose sidecar parses and whose payload matches its
-size and sha256 is used; a damaged newer one is skipped with a warning. A resume whose
-config, seeds or seed differ from the run's is refused (``CheckpointError`` naming the fields).
+Every file is written atomically (``jaxplan.training.files``); the payload goes first and its sidecar
+last, so a sidecar names a complete payload. On resume the newest checkpoint whose sidecar
+parses and whose payload matches its size and sha256 is used; a damaged newer one is skipped
+with a warning. A resume whose config, seeds, seed or custom inputs differ from the run's is
+refused (``CheckpointError`` naming the fields).
 
-Typed PRNG keys cannot be written by ``flax.serialization``: they are stored as
-``jax.random.key_data`` and restored with ``jax.random.wrap_key_data`` into a template state
-from ``jax.eval_shape`` of the vmapped init, so the tree structure, shapes and dtypes are exact.
+States are stored for the run's seeds only (never the driver's padding lanes), with typed PRNG
+keys as ``jax.random.key_data`` (``flax.serialization`` cannot write typed keys), restored
+with ``jax.random.wrap_key_data`` into a ``jax.eval_shape`` template, so the tree structure,
+shapes and dtypes are exact. Why not orbax-checkpoint: see ``README.md`` (measured).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
-import math
 import os
 import platform
 import re
 import time
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -46,14 +39,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from jaxplan import planning
-from jaxplan.agents.config import Config, HyperParams
-from jaxplan.env.types import EnvParams
-from jaxplan.trainer import Metrics, Trainer, TrainResult, TrainState, batch_inputs, seed_keys
+from jaxplan.config import Config, HyperParams
+from jaxplan.training import loop
+from jaxplan.training.files import atomic_write, is_temporary
+from jaxplan.training.state import Metrics, TrainState
 
 FORMAT = 1
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.msgpack"
+METRICS_FILE = "metrics.csv"
 CHECKPOINT_DIR = "checkpoints"
 KEEP = 2
 _CKPT_RE = re.compile(r"^ckpt_(\d+)\.json$")
@@ -65,16 +59,6 @@ class CheckpointError(ValueError):
 
 class CheckpointWarning(UserWarning):
     """A damaged checkpoint was skipped, or versions differ from the ones that wrote it."""
-
-
-class Progress(NamedTuple):
-    """What ``train_chunked`` passes its callback after each chunk."""
-
-    rows_done: int  # metrics rows done so far
-    num_rows: int  # rows of the whole run
-    path: Path | None  # the checkpoint just written (None without ``out_dir``)
-    metrics: Metrics  # the chunk's rows, (seeds, rows) per field, numpy
-    resumed_from: int  # rows loaded from a checkpoint at the start (0 for a fresh run)
 
 
 class SavedRun(NamedTuple):
@@ -94,7 +78,7 @@ def _tree_digest(tree) -> str | None:
     if tree is None:
         return None
     h = hashlib.sha256()
-    for leaf in jax.tree.leaves(_keys_to_data(tree)):
+    for leaf in jax.tree.leaves(keys_to_data(tree)):
         a = np.asarray(leaf)
         h.update(f"{a.dtype.str}{a.shape}".encode())
         h.update(np.ascontiguousarray(a).tobytes())
@@ -106,7 +90,7 @@ def run_spec(
     seeds: int,
     seed: int = 0,
     hparams: HyperParams | None = None,
-    env_params: EnvParams | None = None,
+    env_params: Any = None,
 ) -> dict:
     """What identifies a run: the config, the seeds and, when given, digests of custom
     ``hparams`` / ``env_params``. A resume must match it exactly."""
@@ -175,14 +159,15 @@ def _is_key(x) -> bool:
     return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def _keys_to_data(tree):
+def keys_to_data(tree):
     """Typed keys replaced by their raw ``key_data`` (uint32)."""
     return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
 
 
-def _host_state(state: TrainState):
-    """A numpy copy of the state with keys as key data."""
-    return jax.tree.map(np.asarray, _keys_to_data(state))
+def host_state(state: TrainState, seeds: int | None = None):
+    """A numpy copy of a (batched) state with keys as key data; the first ``seeds`` lanes only
+    when given (shards are copied to the host, never sliced on the devices)."""
+    return jax.tree.map(lambda x: np.asarray(x)[:seeds], keys_to_data(state))
 
 
 def _metrics_dict(metrics: Metrics) -> dict:
@@ -193,19 +178,19 @@ def _serialize(state: TrainState, metrics: Metrics, rows_done: int) -> bytes:
     payload = {
         "format": FORMAT,
         "rows_done": int(rows_done),
-        "state": serialization.to_state_dict(_host_state(state)),
+        "state": serialization.to_state_dict(host_state(state)),
         "metrics": _metrics_dict(metrics),
     }
     return serialization.msgpack_serialize(payload)
 
 
-def _deserialize(data: bytes, template: TrainState, key_impl: str, seeds: int) -> tuple[TrainState, Metrics, int]:
+def deserialize(data: bytes, template: TrainState, key_impl: str, seeds: int) -> tuple[TrainState, Metrics, int]:
     """Restore a payload into ``template`` (a ``jax.eval_shape`` state); checks every leaf's
     shape and dtype. Raises ``CheckpointError`` on any mismatch."""
     raw = serialization.msgpack_restore(data)
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise CheckpointError(f"format: {raw.get('format') if isinstance(raw, dict) else None!r}; rule: {FORMAT}")
-    template_data = jax.eval_shape(_keys_to_data, template)
+    template_data = jax.eval_shape(keys_to_data, template)
     try:
         restored = serialization.from_state_dict(template_data, raw["state"])
     except (KeyError, ValueError, TypeError) as e:
@@ -241,34 +226,6 @@ def _deserialize(data: bytes, template: TrainState, key_impl: str, seeds: int) -
 # --------------------------------------------------------------------------- atomic files
 
 
-def _fsync_dir(directory: Path) -> None:
-    with contextlib.suppress(OSError):  # not every platform / filesystem opens folders
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` atomically: a temporary file in the same folder, flush,
-    fsync, ``os.replace``, fsync of the folder. Readers see the old file or the new one."""
-    path = Path(path)
-    data = data.encode() if isinstance(data, str) else data
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-
-
 def _write_json(path: Path, obj: dict) -> None:
     atomic_write(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
@@ -297,35 +254,26 @@ def checkpoint_paths(directory: str | os.PathLike) -> list[tuple[int, Path, Path
     return sorted(found, reverse=True)
 
 
-def _checkpoint_stem(rows_done: int) -> str:
-    return f"ckpt_{rows_done:06d}"
-
-
 def save_checkpoint(
-    directory: str | os.PathLike,
+    out_dir: str | os.PathLike,
     state: TrainState,
     metrics: Metrics,
     rows_done: int,
     spec: dict,
-    *,
-    num_rows: int,
-    chunk_rows: int,
     key_impl: str,
     keep: int = KEEP,
 ) -> Path:
-    """Write one checkpoint (payload, then sidecar) and keep only the newest ``keep``."""
-    directory = Path(directory)
+    """Write one checkpoint into ``OUT/checkpoints`` (payload, then sidecar) and keep only the
+    newest ``keep``. ``state`` and ``metrics`` hold the run's seeds (host arrays)."""
+    directory = Path(out_dir) / CHECKPOINT_DIR
     directory.mkdir(parents=True, exist_ok=True)
-    stem = _checkpoint_stem(rows_done)
     payload = _serialize(state, metrics, rows_done)
-    payload_path = directory / f"{stem}.msgpack"
+    payload_path = directory / f"ckpt_{rows_done:06d}.msgpack"
     atomic_write(payload_path, payload)
     config = spec["config"]
     sidecar = {
         "format": FORMAT,
         "rows_done": int(rows_done),
-        "num_rows": int(num_rows),
-        "chunk_rows": int(chunk_rows),
         "env_steps": int(config["learning_starts"] + rows_done * config["log_every"]),
         "config_hash": spec_hash(spec),
         "spec": spec,
@@ -336,7 +284,7 @@ def save_checkpoint(
         "payload_sha256": hashlib.sha256(payload).hexdigest(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    _write_json(directory / f"{stem}.json", sidecar)
+    _write_json(payload_path.with_suffix(".json"), sidecar)
     for _, old_payload, old_sidecar in checkpoint_paths(directory)[max(keep, 1) :]:
         for p in (old_sidecar, old_payload):  # sidecar first: a payload without one is ignored
             with contextlib.suppress(FileNotFoundError):
@@ -383,7 +331,7 @@ def load_checkpoint(
             )
             continue
         try:
-            state, metrics, rows_done = _deserialize(data, template, sidecar["key_impl"], spec["seeds"])
+            state, metrics, rows_done = deserialize(data, template, sidecar["key_impl"], spec["seeds"])
         except Exception as e:  # a verified payload that still does not restore: skip it too
             warnings.warn(f"checkpoint: skipping {payload_path.name}: {e}", CheckpointWarning, 2)
             continue
@@ -408,186 +356,63 @@ def _warn_versions(saved: dict, name: str) -> None:
         )
 
 
-# --------------------------------------------------------------------------- compiled programs
-
-_PROGRAMS: dict[tuple, Any] = {}
+# --------------------------------------------------------------------------- run folders
 
 
-def _program(config: Config, map_shape: tuple[int, int], what: str, rows: int = 0):
-    """Jitted, vmapped ``init`` / ``run(rows)`` / ``evaluate``, cached by the config's static key
-    (configs that differ only in traced fields share them)."""
-    cache_key = (config.static_key(map_shape), what, rows)
-    if cache_key not in _PROGRAMS:
-        trainer = Trainer(config)
-        if what == "init":
-            fn = jax.vmap(trainer.init)
-        elif what == "run":
-            fn = jax.vmap(lambda s: trainer.run(s, rows))
-        elif what == "evaluate":
-            fn = jax.vmap(trainer.evaluate)
-        else:  # "evaluate_on": the greedy policy of (params, one fixed map) per seed
-
-            def evaluate_on(params, env_params):
-                q_all = trainer.q_values(params, env_params)
-                return planning.evaluate_policy(q_all, env_params), q_all
-
-            fn = jax.vmap(evaluate_on)
-        _PROGRAMS[cache_key] = jax.jit(fn)
-    return _PROGRAMS[cache_key]
-
-
-def _batched_inputs(trainer: Trainer, seeds: int, seed: int, hparams, env_params):
-    return (seed_keys(seed, seeds), *batch_inputs(trainer, seeds, hparams, env_params))
-
-
-def template_state(config: Config, seeds: int, seed: int = 0) -> TrainState:
-    """The batched ``TrainState`` of ``config`` as shapes and dtypes (``jax.eval_shape``)."""
-    trainer = Trainer(config)
-    keys, hparams, env_params = _batched_inputs(trainer, seeds, seed, None, None)
-    return jax.eval_shape(_program(config, trainer.map_shape, "init"), keys, hparams, env_params)
-
-
-def default_chunk_rows(num_rows: int, chunks: int = 8) -> int:
-    """About ``chunks`` chunks; a divisor of ``num_rows`` when one is close (one compile)."""
-    target = max(1, math.ceil(num_rows / chunks))
-    for d in range(target, 2 * target + 1):
-        if num_rows % d == 0:
-            return d
-    return target
-
-
-def _concat_metrics(parts: list[Metrics]) -> Metrics:
-    parts = [jax.tree.map(np.asarray, p) for p in parts]
-    return Metrics(*(np.concatenate(fields, axis=1) for fields in zip(*parts, strict=True)))
-
-
-# --------------------------------------------------------------------------- the driver
-
-
-def train_chunked(
-    config: Config,
-    seeds: int = 1,
-    seed: int = 0,
-    out_dir: str | os.PathLike | None = None,
-    chunk_rows: int | None = None,
-    resume: bool = False,
-    *,
-    keep: int = KEEP,
-    hparams: HyperParams | None = None,
-    env_params: EnvParams | None = None,
-    callback: Callable[[Progress], None] | None = None,
-) -> TrainResult:
-    """``jaxplan.trainer.train(config, seeds, seed)`` in chunks of ``chunk_rows`` metrics rows,
-    checkpointed into ``out_dir`` after every chunk (the newest ``keep`` are kept), with the
-    final model in ``out_dir/model.msgpack``.
-
-    ``resume=True`` continues from the newest checkpoint that verifies (bitwise identical to
-    an uninterrupted run), or starts fresh when there is none; a different config, seed count
-    or seed raises ``CheckpointError``. Without ``resume`` an ``out_dir`` that already holds
-    checkpoints is refused. ``callback(Progress)`` runs after each chunk. One device: seeds
-    are vmapped, not sharded. Returns a ``TrainResult`` (leading seed axis) like ``train``.
-    """
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds <= 0:
-        raise ValueError(f"seeds: {seeds!r}; rule: a positive number of seeds")
-    num_rows = config.num_rows
-    chunk_rows = default_chunk_rows(num_rows) if chunk_rows is None else chunk_rows
-    if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows <= 0:
-        raise ValueError(f"chunk_rows: {chunk_rows!r}; rule: a positive number of metrics rows")
-    chunk_rows = min(chunk_rows, num_rows)
-    trainer = Trainer(config)
-    spec = run_spec(config, seeds, seed, hparams, env_params)
-    keys, hparams_b, env_params_b = _batched_inputs(trainer, seeds, seed, hparams, env_params)
-    key_impl = str(jax.random.key_impl(keys))
-    init_fn = _program(config, trainer.map_shape, "init")
-
-    out = Path(out_dir) if out_dir is not None else None
-    ckpt_dir = out / CHECKPOINT_DIR if out is not None else None
-    state = metrics = None
-    rows_done = 0
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        for stale in list(out.glob(".*.tmp-*")) + list(ckpt_dir.glob(".*.tmp-*") if ckpt_dir.is_dir() else []):
-            with contextlib.suppress(OSError):  # leftovers of a writer that was killed mid-write
-                stale.unlink()
-        check_out_dir(out, spec, resume)
-        if resume:
-            template = jax.eval_shape(init_fn, keys, hparams_b, env_params_b)
-            found = load_checkpoint(ckpt_dir, template, spec)
-            if found is not None:
-                state, metrics, rows_done, _ = found
-            elif checkpoint_paths(ckpt_dir):
-                warnings.warn(
-                    f"checkpoint: no checkpoint in {ckpt_dir} verifies; starting from scratch", CheckpointWarning, 2
-                )
-        _write_json(out / CONFIG_FILE, _run_info(spec, config, seeds, seed, num_rows, key_impl))
-
-    resumed_from = rows_done
-    if state is None:
-        state = init_fn(keys, hparams_b, env_params_b)
-    parts = [metrics] if metrics is not None else []
-    while rows_done < num_rows:
-        rows = min(chunk_rows, num_rows - rows_done)
-        state, chunk = _program(config, trainer.map_shape, "run", rows)(state)
-        parts.append(chunk)
-        rows_done += rows
-        path = None
-        if ckpt_dir is not None:
-            path = save_checkpoint(
-                ckpt_dir,
-                state,
-                _concat_metrics(parts),
-                rows_done,
-                spec,
-                num_rows=num_rows,
-                chunk_rows=chunk_rows,
-                key_impl=key_impl,
-                keep=keep,
-            )
-        if callback is not None:
-            callback(Progress(rows_done, num_rows, path, jax.tree.map(np.asarray, chunk), resumed_from))
-
-    metrics = _concat_metrics(parts)
-    evaluation, q_table = _program(config, trainer.map_shape, "evaluate")(state)
-    if out is not None:
-        save_model(out, config, state, metrics, spec=spec, key_impl=key_impl)
-    return TrainResult(state=state, metrics=jax.tree.map(jnp.asarray, metrics), evaluation=evaluation, q_table=q_table)
-
-
-def check_out_dir(out_dir: str | os.PathLike, spec: dict, resume: bool) -> None:
-    """Refuse (``CheckpointError``) a resume of another run, or a fresh run into a used folder.
-
-    Cheap (reads JSON only): callers may check before compiling anything."""
+def prepare_out_dir(out_dir: str | os.PathLike, spec: dict, resume: bool) -> None:
+    """Create the run folder, drop leftovers of a writer killed mid-write, and refuse
+    (``CheckpointError``) a resume of another run or a fresh run into a used folder. Reads JSON
+    only: the driver calls it before compiling anything."""
     out = Path(out_dir)
-    info_path = out / CONFIG_FILE
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = out / CHECKPOINT_DIR
+    for stale in [*out.iterdir(), *(ckpt_dir.iterdir() if ckpt_dir.is_dir() else [])]:
+        if is_temporary(stale):
+            with contextlib.suppress(OSError):
+                stale.unlink()
     if resume:
         want = spec_hash(spec)
         try:
-            info = _read_json(info_path)
+            info = _read_json(out / CONFIG_FILE)
         except (OSError, ValueError):
             info = None
         if info is not None and info.get("config_hash") != want:
-            raise _refuse(info_path, info.get("spec", {}), spec)
-        for _, _, sidecar_path in checkpoint_paths(out / CHECKPOINT_DIR):
+            raise _refuse(out / CONFIG_FILE, info.get("spec", {}), spec)
+        for _, _, sidecar_path in checkpoint_paths(ckpt_dir):
             try:
                 sidecar = _read_json(sidecar_path)
             except (OSError, ValueError):
                 continue  # damaged: load_checkpoint warns and skips it
             if sidecar.get("config_hash") != want:
                 raise _refuse(sidecar_path, sidecar.get("spec", {}), spec)
-    elif checkpoint_paths(out / CHECKPOINT_DIR) or (out / MODEL_FILE).exists():
+    elif checkpoint_paths(ckpt_dir) or (out / MODEL_FILE).exists():
         raise CheckpointError(
             f"out: {out} already holds a run; fix: pass resume=True (--resume) to continue it, or choose"
             " another out folder"
         )
 
 
-def _run_info(spec: dict, config: Config, seeds: int, seed: int, num_rows: int, key_impl: str) -> dict:
+def restore_run(out_dir: str | os.PathLike, spec: dict, template: TrainState):
+    """``(state, metrics, rows_done)`` of the newest checkpoint of ``out_dir`` that verifies, or
+    ``None`` (with a warning when checkpoints exist but none verifies: the run starts afresh)."""
+    ckpt_dir = Path(out_dir) / CHECKPOINT_DIR
+    found = load_checkpoint(ckpt_dir, template, spec)
+    if found is None:
+        if checkpoint_paths(ckpt_dir):
+            warnings.warn(
+                f"checkpoint: no checkpoint in {ckpt_dir} verifies; starting from scratch", CheckpointWarning, 3
+            )
+        return None
+    return found[:3]
+
+
+def _run_info(spec: dict, key_impl: str) -> dict:
     return {
         "format": FORMAT,
-        "config": config.to_dict(),
-        "seeds": int(seeds),
-        "seed": int(seed),
-        "num_rows": int(num_rows),
+        "config": spec["config"],
+        "seeds": spec["seeds"],
+        "seed": spec["seed"],
+        "num_rows": (spec["config"]["total_steps"] - spec["config"]["learning_starts"]) // spec["config"]["log_every"],
         "config_hash": spec_hash(spec),
         "spec": spec,
         "key_impl": key_impl,
@@ -595,30 +420,21 @@ def _run_info(spec: dict, config: Config, seeds: int, seed: int, num_rows: int, 
     }
 
 
+def write_run_info(out_dir: str | os.PathLike, spec: dict, key_impl: str) -> None:
+    """``OUT/config.json``: what the run is (read back by ``jaxplan train --resume``)."""
+    _write_json(Path(out_dir) / CONFIG_FILE, _run_info(spec, key_impl))
+
+
 # --------------------------------------------------------------------------- models
 
 
-def save_model(
-    out_dir: str | os.PathLike,
-    config: Config,
-    state: TrainState,
-    metrics: Metrics,
-    *,
-    seed: int = 0,
-    spec: dict | None = None,
-    key_impl: str | None = None,
-) -> Path:
-    """Write ``model.msgpack`` (final batched state + metrics) and ``config.json`` into ``out_dir``."""
+def save_model(out_dir: str | os.PathLike, state: TrainState, metrics: Metrics, spec: dict, key_impl: str) -> Path:
+    """Write ``model.msgpack`` (final batched state + metrics, host arrays) and ``config.json``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if np.ndim(state.env_steps) != 1:
-        raise CheckpointError("state: save_model wants a batched state (a leading seed axis)")
-    spec = run_spec(config, int(np.shape(state.env_steps)[0]), seed) if spec is None else spec
-    key_impl = str(jax.random.key_impl(state.key)) if key_impl is None else key_impl
     rows = int(np.shape(metrics.loss)[-1])
     payload = _serialize(state, metrics, rows)
     atomic_write(out / MODEL_FILE, payload)
-    info = _run_info(spec, config, spec["seeds"], spec["seed"], config.num_rows, key_impl)
+    info = _run_info(spec, key_impl)
     info["model"] = {
         "file": MODEL_FILE,
         "rows": rows,
@@ -627,6 +443,12 @@ def save_model(
     }
     _write_json(out / CONFIG_FILE, info)
     return out / MODEL_FILE
+
+
+def template_state(config: Config, seeds: int) -> TrainState:
+    """The batched ``TrainState`` of ``config`` as shapes and dtypes (``jax.eval_shape``, no compile)."""
+    hp, ep = loop.batch_inputs(config, seeds)
+    return jax.eval_shape(jax.vmap(functools.partial(loop.init, config)), loop.seed_keys(0, seeds), hp, ep)
 
 
 def load_run(path: str | os.PathLike) -> SavedRun:
@@ -659,57 +481,6 @@ def load_run(path: str | os.PathLike) -> SavedRun:
         config = Config(**info["config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"config: {info_path} holds an invalid config ({str(e).splitlines()[0]})") from None
-    seeds, seed = int(info["seeds"]), int(info["seed"])
-    template = template_state(config, seeds, seed)
-    state, metrics, _ = _deserialize(data, template, info["key_impl"], seeds)
+    seeds = int(info["seeds"])
+    state, metrics, _ = deserialize(data, template_state(config, seeds), info["key_impl"], seeds)
     return SavedRun(config=config, state=state, metrics=metrics, info=info)
-
-
-def load_model(path: str | os.PathLike) -> tuple[Config, TrainState]:
-    """``(config, state)`` of a saved model (state batched over seeds), for evaluate and render."""
-    run = load_run(path)
-    return run.config, run.state
-
-
-def evaluate_model(config: Config, state: TrainState, env_params: EnvParams | None = None):
-    """Greedy evaluation of every seed of a (batched) state: ``(Evaluation, q_table)`` with a
-    seed axis, as ``Trainer.evaluate`` gives it (on random-map configs: means over the
-    validation maps). ``env_params`` (one map, or one per seed) evaluates on another map of
-    the same shape instead."""
-    trainer = Trainer(config)
-    if env_params is None:
-        return _program(config, trainer.map_shape, "evaluate")(state)
-    shape = tuple(env_params.cells.shape[-2:])
-    if shape != tuple(trainer.map_shape):
-        raise CheckpointError(
-            f"map: shape {shape} differs from the model's {tuple(trainer.map_shape)}; rule: evaluate on a map of"
-            " the same shape"
-        )
-    seeds = int(np.shape(state.env_steps)[0])
-    if env_params.cells.ndim == 2:
-        env_params = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds, *jnp.shape(x))), env_params)
-    return _program(config, trainer.map_shape, "evaluate_on")(state.params, env_params)
-
-
-__all__ = [
-    "CheckpointError",
-    "CheckpointWarning",
-    "Progress",
-    "SavedRun",
-    "atomic_write",
-    "check_out_dir",
-    "checkpoint_paths",
-    "default_chunk_rows",
-    "evaluate_model",
-    "load_checkpoint",
-    "load_model",
-    "load_run",
-    "run_spec",
-    "save_checkpoint",
-    "save_model",
-    "spec_differences",
-    "spec_hash",
-    "template_state",
-    "train_chunked",
-    "versions",
-]

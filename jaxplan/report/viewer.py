@@ -1,6 +1,6 @@
 """A live Tk viewer (the paper's Tkinter window): an agent walking its greedy path on its map.
 
-``jaxplan view`` opens a window showing ``jaxplan.render.frame_rgb`` frames (the same frames
+``jaxplan view`` opens a window showing ``jaxplan.report.render.frame_rgb`` frames (the same frames
 as the GIF) one step every ``--delay-ms`` milliseconds, looping over the episode, with a
 status line. Keys: space pauses, q / Escape closes. ``--frames N`` closes the window after
 N frames and ``--once`` after one episode, so it runs headless (e.g. under Xvfb) in tests.
@@ -10,14 +10,12 @@ tkinter is imported only inside ``view``, so importing this module needs no disp
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from jaxplan import render
+from jaxplan.report import render
 
 
 def ppm_bytes(frame: np.ndarray) -> bytes:
@@ -123,49 +121,3 @@ def view(
     if state["error"] is not None:
         raise state["error"]
     return state["shown"]
-
-
-def view_parser(prog: str = "jaxplan view") -> argparse.ArgumentParser:
-    """The arguments of ``jaxplan view``."""
-    p = argparse.ArgumentParser(
-        prog=prog,
-        description="A live Tk window animating a policy's greedy walk on its map (space pauses, q closes).",
-    )
-    render._add_source_args(p)
-    win = p.add_argument_group("window")
-    win.add_argument("--delay-ms", type=int, default=300, help="milliseconds between frames (default 300)")
-    win.add_argument("--frames", type=int, help="close after this many frames (default: run until closed)")
-    win.add_argument("--once", action="store_true", help="close after showing the episode once")
-    win.add_argument("--cell-px", type=int, default=48, help="pixels per cell (default 48)")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``jaxplan view``. Returns the exit code (2 with a one-line error on bad input or no display)."""
-    parser = view_parser()
-    args = parser.parse_args(argv)
-    try:
-        if args.cell_px < 4:
-            raise ValueError(f"--cell-px: {args.cell_px}; rule: at least 4")
-        scene = render._scene_from_args(args)
-        outcome = scene.walk.describe()
-        shown = view(
-            scene.layout,
-            scene.walk.positions,
-            delay_ms=args.delay_ms,
-            frames=args.frames,
-            once=args.once,
-            cell_px=args.cell_px,
-            title=f"jaxplan: {scene.layout.name}, {scene.label}",
-            status=outcome,
-            length=scene.walk.moves,
-        )
-    except (ValueError, TypeError, RuntimeError, OSError) as e:
-        print(f"{parser.prog}: error: {render._first_line(e)}", file=sys.stderr)
-        return 2
-    print(f"{parser.prog}: showed {shown} frames of {scene.layout.name} ({scene.label}: {outcome})")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,544 @@
+"""``make generalize``: one agent that plans on maps it has never seen.
+
+The paper's agent observes only its offset from the goal on one fixed 5x5 map, so all it can
+do is memorise that map. Here every training episode resets onto a fresh random reachable map
+(``Config.map = "random-HxW"``: ``RandomMapGridWorld`` with split ``"train"``, drawn inside the
+compiled loop, one scan vmapped over seeds), the agent sees the whole map (``obs_mode="grid"``)
+and is scored on a fixed, seeded, held-out set of maps against the exact BFS optimum of each.
+
+Usage::
+
+    python experiments/generalize.py [--algorithms dqn,double,dueling,double_dueling]
+        [--sizes 5x5,8x8] [--seeds 4] [--steps N] [--walls 0.2] [--hazards 0.1]
+        [--test-maps 1000] [--network vin] [--hidden 64] [--out results/generalize]
+        [--quick] [--seed 0] [--workers 2] [--no-baseline] [--cache-dir DIR | --no-cache]
+
+What it does, per map size:
+
+1. The held-out test set: ``--test-maps`` maps made by ``jax.vmap(random_params)`` with
+   ``split="test"`` (only (start, goal) pairs reserved by ``generator.held_out_pair``; the
+   training split never uses one, so no training map can equal a test map) from the fixed key
+   ``TEST_SEED``, with the trainer's generator settings (densities, ``max_tries``). Saved as
+   ``test_maps/HxW.npz`` (cells, start, goal, BFS length) and ``test_maps/HxW.txt`` (ASCII
+   maps, ``jaxplan.env.maps`` format) so others can score on the same maps
+   (``load_test_set``). A leak check draws ``LEAK_CHECK_MAPS`` training maps with the trainer's
+   own generator and counts coincidences and reserved pairs (results.json ``leak_check``).
+2. Training: each algorithm on the random-map stream with ``training_config`` (grid
+   observation; the network measured fastest to learn on this CPU, see ``RECIPE``), seeds
+   vmapped in one program (sharded over ``--workers`` CPU devices), curves of the greedy
+   success / optimal rate on the trainer's validation maps every metrics row.
+3. Evaluation of every seed's final network on every held-out map with
+   ``Trainer.evaluate_maps``: success, hazard hit, path length and its ratio to BFS; and on
+   maps the seed actually trained on (its last map pool), which separates a generalisation gap
+   from a failure to fit at all.
+4. Baselines: the paper's fixed-map agent, trained on ``paper-5x5`` alone with
+   ``preset(alg, "default")`` and its own observation (the one-hot cell: it learns that map,
+   all 32 of 32 seeds in ``make compare``, where the ``"paper"`` preset's offset agent rarely
+   does), scored on the held-out 5x5 maps (its observation exists only on 5x5); and a uniform
+   random policy (walks under the env's time limit and under the greedy walk's H*W limit).
+5. Aggregates: per seed the rate over maps, then the mean over seeds with a 95% percentile
+   bootstrap interval (``jaxplan.stats``); the same split by BFS length (difficulty buckets).
+
+Output in ``--out`` (default ``results/generalize``): ``results.json``, ``summary.md`` (the
+target of the issue, held-out 8x8 success >= 90% with mean path length <= 1.1x BFS, reached or
+not, and what limited it, measured), ``curves.png``, ``difficulty.png``, ``heldout.png``,
+``gallery.png``, ``test_maps/`` and ``cells/``: one JSON file per (kind, size, algorithm),
+written atomically (temporary file, fsync, rename) as soon as it is done; its name carries a
+hash of every setting, so a rerun with the same settings skips it and changed settings train
+anew (old files are left alone and reported as stale). Bad flags: one line on stderr, exit 2.
+The held-out maps and their scoring live in ``jaxplan.experiments.heldout``; the figures and
+summary.md are drawn by ``jaxplan.report.generalize``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxplan.env.mapset import MapSet
+from jaxplan.experiments import heldout
+from jaxplan.experiments.generalize_setup import (
+    BASELINE_MAP,
+    CHUNKS,
+    EPS_FRACTION,
+    FRESH_MAPS,
+    FRESH_SEED,
+    PROG,
+    RECIPE,
+    SCHEMA,
+    SEEN_MAPS,
+    SHAPING,
+    TARGET_ENV_STEPS,
+    TARGET_RATIO,
+    TARGET_SIZE,
+    TARGET_SUCCESS,
+    Settings,
+    baseline_config,
+    max_steps_for,
+    parse_args,
+    size_name,
+    train_freq_for,
+    training_config,
+    training_distribution,
+)
+from jaxplan.experiments.heldout import ci, summarize
+from jaxplan.experiments.runner import (
+    CellStore,
+    Progress,
+    identity_hash,
+    provenance,
+    run_main,
+)
+from jaxplan.report import generalize as report
+from jaxplan.training import evaluation
+from jaxplan.training.driver import train
+from jaxplan.training.files import atomic_path, atomic_write
+from jaxplan.training.loggers import CSVLogger, TensorBoardLogger, clock
+from jaxplan.training.runtime import setup_jax
+
+# =========================================================================== cells
+
+
+@dataclasses.dataclass
+class Cell:
+    """One unit of work and its result file: a training run (``kind="random"``: one algorithm on
+    one map size; ``kind="paper"``: the fixed-map agent, scored on the held-out maps of its size)."""
+
+    kind: str
+    algorithm: str
+    size: str  # "5x5" for random cells; "paper-5x5" for the fixed-map agent
+    config: Any
+    identity: dict
+    hash: str = ""
+    cost: float = 1.0
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind} {self.size} {self.algorithm}"
+
+    @property
+    def filename(self) -> str:
+        return f"{self.kind}-{self.size}-{self.algorithm}-{self.hash}.json"
+
+
+def plan(settings: Settings, test_sets: dict[str, MapSet]) -> list[Cell]:
+    """Every cell of the run (trained on random maps, then the fixed-map baselines)."""
+    cells: list[Cell] = []
+    tests = {name: ts.fingerprint for name, ts in test_sets.items()}
+
+    def add(kind, alg, size, config, extra, cost):
+        identity = {
+            "schema": SCHEMA,
+            "kind": kind,
+            "algorithm": alg,
+            "size": size,
+            "config": config.to_dict(),
+            "seeds": settings.seeds,
+            "seed": settings.seed,
+            **extra,
+        }
+        cell = Cell(kind, alg, size, config, identity, identity_hash(identity, 12), cost)
+        cells.append(cell)
+
+    for shape in settings.sizes:
+        name = size_name(shape)
+        for alg in settings.algorithms:
+            cfg = training_config(alg, shape, settings)
+            # Rough cost (for the ETA): updates dominate, each about batch x cells of work.
+            cost = settings.seeds * cfg.total_steps * shape[0] * shape[1] * (cfg.batch_size / cfg.train_freq + 1)
+            add("random", alg, name, cfg, {"shaping": SHAPING, "test_set": tests[name]}, cost)
+    if settings.baseline:
+        for alg in settings.algorithms:
+            cfg = baseline_config(alg)
+            name = size_name(cfg.map_shape)
+            if name in tests:  # its observation exists only on maps of its own size
+                add("paper", alg, BASELINE_MAP, cfg, {"test_set": tests[name]}, settings.seeds * cfg.total_steps * 25)
+    return cells
+
+
+def _curves(metrics) -> dict:
+    fields = (
+        "greedy_success",
+        "greedy_optimal",
+        "greedy_length",
+        "success_rate",
+        "hazard_rate",
+        "episode_length",
+        "loss",
+        "epsilon",
+        "fresh_maps",
+    )
+    out = {"env_steps": np.asarray(metrics.env_steps)[0].tolist()}
+    for f in fields:
+        x = np.asarray(getattr(metrics, f), np.float64)
+        out[f] = [[None if not math.isfinite(v) else round(float(v), 5) for v in row] for row in x]
+    return out
+
+
+def _loggers(settings: Settings, progress: Progress, cell: Cell) -> list:
+    """The progress bar inside the run, and TensorBoard + CSV under ``--logdir`` when given."""
+    out = [progress.logger()]
+    if settings.logdir:
+        folder = Path(settings.logdir) / f"{cell.kind}-{cell.size}-{cell.algorithm}"
+        out += [TensorBoardLogger(folder), CSVLogger(folder / "metrics.csv")]
+    return out
+
+
+def _train(cell: Cell, settings: Settings, devices: int, progress: Progress, **kw):
+    """Train the cell's config through the driver, in chunks (progress and logs between them)."""
+    cfg = cell.config
+    t0 = time.perf_counter()
+    loggers = _loggers(settings, progress, cell)
+    chunk_rows = max(1, cfg.num_rows // CHUNKS)
+    result = train(cfg, settings.seeds, settings.seed, devices=devices, chunk_rows=chunk_rows, loggers=loggers, **kw)
+    jax.block_until_ready(result.metrics.env_steps)
+    return result, time.perf_counter() - t0
+
+
+def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, progress: Progress) -> dict:
+    """Train one algorithm on the random-map stream of one size; score it on the held-out maps
+    and on maps it trained on (each seed's last pool)."""
+    cfg = cell.config
+    t0 = time.perf_counter()
+    dist = training_distribution(cfg)
+    result, train_s = _train(cell, settings, devices, progress, env_params=dist)
+    params = result.state.params
+    ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
+    # Maps this seed trained on: the pool of its last metrics row, the first ``pool_next`` used.
+    pool = result.state.env_state.pool
+    used = np.minimum(np.asarray(result.state.env_state.pool_next), pool.cells.shape[1])
+    seen_n = int(min(used.min(), SEEN_MAPS))
+    seen: dict[str, Any] = {"maps": seen_n}
+    if seen_n > 0:
+        seen_maps = jax.tree.map(lambda x: x[:, :seen_n], pool)
+        seen.update(heldout.encode({**evaluation.evaluate_own_maps(cfg, params, seen_maps), "paths": []}))
+        flat = MapSet.from_params(jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), seen_maps))
+        seen["bfs"] = flat.bfs.reshape(settings.seeds, seen_n).tolist()
+        test_keys = set(ts.map_keys())
+        seen["coinciding_with_test"] = sum(k in test_keys for k in flat.map_keys())
+    # Fresh maps of the training distribution (the training split, never trained on): against
+    # the seen maps they measure memorisation, against the held-out maps the split's shift.
+    fresh_maps = heldout.draw_training_maps(cfg, dist, FRESH_MAPS, seed=FRESH_SEED)
+    fresh = {
+        **heldout.encode(evaluation.evaluate_on_maps(cfg, params, fresh_maps)),
+        "bfs": MapSet.from_params(fresh_maps).bfs.tolist(),
+    }
+    return {
+        "evaluation": {ts.name: heldout.encode(ev)},
+        "seen": seen,
+        "fresh_train": fresh,
+        "curves": _curves(result.metrics),
+        "timing": {"train_s": round(train_s, 2), "wall_s": round(time.perf_counter() - t0, 2)},
+    }
+
+
+def run_paper_cell(cell: Cell, settings: Settings, test_sets: dict[str, MapSet], devices: int, progress) -> dict:
+    """Train the fixed-map agent on its map; score it there and on the held-out maps of its size."""
+    cfg = cell.config
+    t0 = time.perf_counter()
+    result, train_s = _train(cell, settings, devices, progress)
+    heldout_scores = {}
+    for name, ts in test_sets.items():
+        if ts.shape == cfg.map_shape:
+            ev = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params(), heldout.gallery_indices(ts.bfs))
+            heldout_scores[name] = heldout.encode(ev)
+    own = jax.device_get(result.evaluation)
+    return {
+        "evaluation": heldout_scores,
+        "own_map": {
+            "success": np.asarray(own.success, bool).tolist(),
+            "optimal": np.asarray(own.optimal, bool).tolist(),
+        },
+        "timing": {"train_s": round(train_s, 2), "wall_s": round(time.perf_counter() - t0, 2)},
+    }
+
+
+# =========================================================================== the run
+
+
+@dataclasses.dataclass
+class Report:
+    """What a run did."""
+
+    cells: int
+    trained: list[str]
+    skipped: int
+    stale: int
+    outputs: list[Path]
+    wall_s: float
+    results: dict
+
+
+def _devices(settings: Settings) -> int:
+    """CPU devices to shard seeds over: at most ``--workers``, dividing the seeds evenly (no
+    padded seeds wasting a core)."""
+    devices = setup_jax(settings.workers, settings.cache_dir, settings.cache)
+    n = len(devices)
+    while settings.seeds % n:
+        n -= 1
+    return max(n, 1)
+
+
+def run(settings: Settings, stream=None) -> Report:
+    """Build the test sets, train or load every cell, write every output."""
+    t0 = time.perf_counter()
+    devices = _devices(settings)
+    out = Path(settings.out)
+    out.mkdir(parents=True, exist_ok=True)
+    test_sets: dict[str, MapSet] = {}
+    for shape in settings.sizes:
+        ts = heldout.make_test_set(shape, settings.test_maps, settings.walls, settings.hazards)
+        heldout.save_maps(out / "test_maps", ts, "held-out, split 'test'")
+        test_sets[ts.name] = ts
+    cells = plan(settings, test_sets)
+    store = CellStore(out / "cells")
+    results = {c.hash: d for c in cells if (d := store.load(c.filename, c.hash)) is not None}
+    stale = store.stale({c.filename for c in cells})
+    missing = [c for c in cells if c.hash not in results]
+    progress = Progress("generalize", [c.cost for c in missing], stream, settings.progress)
+    progress.say(
+        f"{len(cells)} cells ({len(results)} already complete, {len(missing)} to train) x {settings.seeds} seeds,"
+        f" sizes {', '.join(test_sets)}, {settings.test_maps} held-out maps each, {devices} device(s); out={out}"
+        + (f"; {stale} stale cell file(s) of other settings ignored" if stale else "")
+    )
+    trained = []
+    for cell in missing:
+        progress.start(cell.label, cell.cost, "compiling + training")
+        if cell.kind == "random":
+            body = run_random_cell(cell, settings, test_sets[cell.size], devices, progress)
+            note = f"held-out success {heldout.decode(body['evaluation'][cell.size])[0].mean():.3f}"
+        else:
+            body = run_paper_cell(cell, settings, test_sets, devices, progress)
+            note = ", ".join(
+                f"{k} held-out success {heldout.decode(v)[0].mean():.3f}" for k, v in body["evaluation"].items()
+            )
+        store.save(cell.filename, cell.hash, {"schema": SCHEMA, "label": cell.label, "identity": cell.identity, **body})
+        results[cell.hash] = store.load(cell.filename, cell.hash)
+        trained.append(cell.hash)
+        progress.finish(f"{note} ({body['timing']['wall_s']:.0f} s)")
+    progress.close()
+    progress.say("scoring baselines and writing results ...")
+    doc = assemble(settings, cells, results, test_sets, stale, jax.devices()[:devices])
+    doc["timing"] = {
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "trained_cells": len(trained),
+        "skipped_cells": len(cells) - len(missing),
+        "cells": {c.label: results[c.hash]["timing"] for c in cells},
+        "note": "wall_s: this invocation, from the start of run() to the end of writing (cells loaded from"
+        " cells/ cost nothing); a cell's train_s includes compiling its program unless an earlier cell"
+        " shared it (dqn/double, dueling/double_dueling) or the persistent cache held it",
+    }
+    outputs = write_outputs(out, doc, test_sets)
+    doc["timing"]["wall_s"] = round(time.perf_counter() - t0, 1)
+    atomic_write(out / "results.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    progress.say(
+        f"done in {clock(time.perf_counter() - t0)}: {len(trained)} trained, {len(cells) - len(missing)} already"
+        f" complete; results in {out}"
+    )
+    return Report(len(cells), trained, len(cells) - len(missing), stale, outputs, time.perf_counter() - t0, doc)
+
+
+# =========================================================================== assembling
+
+
+def _rw_summaries(ts: MapSet, max_steps: int, seed: int) -> dict:
+    maps = ts.params()
+    out = {}
+    for tag, limit in (("env_limit", max_steps), ("hw_limit", ts.shape[0] * ts.shape[1])):
+        w = evaluation.random_walks(maps, heldout.RANDOM_WALKS, limit, seed)
+        out[tag] = {
+            "max_steps": int(limit),
+            "walks_per_map": heldout.RANDOM_WALKS,
+            **summarize(w["success"], w["hazard"], w["length"], ts.bfs),
+        }
+    return out
+
+
+def _slope(curve: list[list[float | None]], frac: float = 0.2) -> dict:
+    """Per seed: mean over the last ``frac`` of rows minus the mean over the ``frac`` before."""
+    x = np.array([[np.nan if v is None else v for v in row] for row in curve], np.float64)
+    t = x.shape[1]
+    k = max(1, int(round(t * frac)))
+    if t < 2 * k:
+        return ci(np.full(x.shape[0], np.nan))
+    return ci(np.nanmean(x[:, -k:], 1) - np.nanmean(x[:, -2 * k : -k], 1))
+
+
+def assemble(settings, cells, results, test_sets, stale, devices) -> dict:
+    """results.json's content from the cells' results and the baselines."""
+    doc: dict[str, Any] = {
+        "schema": SCHEMA,
+        "command": "python experiments/generalize.py " + " ".join(sys.argv[1:]) if sys.argv else "",
+        "settings": settings.to_dict(),
+        "recipe": {
+            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in RECIPE.items()},
+            "network": settings.network,
+            "hidden": list(settings.hidden),
+            "train_freq": {size_name(sh): train_freq_for(sh) for sh in settings.sizes},
+            "target_env_steps": TARGET_ENV_STEPS,
+            "eps_fraction": EPS_FRACTION,
+        },
+        "shaping": SHAPING,
+        "target": {"size": size_name(TARGET_SIZE), "success": TARGET_SUCCESS, "length_ratio": TARGET_RATIO},
+        "baseline_map": BASELINE_MAP,
+        "n_boot": heldout.N_BOOT,
+        "level": 0.95,
+        "stale_cell_files": stale,
+        "sizes": {},
+        "provenance": provenance(devices),
+    }
+    for name, ts in test_sets.items():
+        shape = ts.shape
+        any_alg = settings.algorithms[0]
+        cfg0 = training_config(any_alg, shape, settings)
+        leak = heldout.leak_check(cfg0, training_distribution(cfg0), ts)
+        entry: dict[str, Any] = {
+            "test_set": {
+                "maps": int(ts.cells.shape[0]),
+                "distinct": len(set(ts.map_keys())),
+                "seed": ts.info["seed"],
+                "fingerprint": ts.fingerprint,
+                "files": [f"test_maps/{name}.npz", f"test_maps/{name}.txt"],
+                "bfs_mean": float(ts.bfs.mean()),
+                "bfs_max": int(ts.bfs.max()),
+                "bfs_histogram": np.bincount(ts.bfs).tolist(),
+                "gallery": heldout.gallery_indices(ts.bfs),
+            },
+            "leak_check": leak,
+            "config": {alg: training_config(alg, shape, settings).to_dict() for alg in settings.algorithms},
+            "algorithms": {},
+            "baselines": {"random_walk": _rw_summaries(ts, max_steps_for(shape), settings.seed)},
+        }
+        for cell in cells:
+            data = results.get(cell.hash)
+            if data is None:
+                continue
+            if cell.kind == "random" and cell.size == name:
+                s, h, length = heldout.decode(data["evaluation"][name])
+                summ = summarize(s, h, length, ts.bfs, settings.seed)
+                held = np.asarray(summ["per_seed"]["success"], np.float64)
+                seen, fresh_tr = data.get("seen", {}), data.get("fresh_train")
+                other: dict[str, Any] = {}
+                if seen.get("maps"):
+                    r = heldout.per_seed_rates(*heldout.decode(seen), np.asarray(seen["bfs"]))
+                    other["seen_maps"] = {
+                        "maps_per_seed": seen["maps"],
+                        "coinciding_with_test": seen.get("coinciding_with_test"),
+                        "bfs_mean": float(np.mean(seen["bfs"])),
+                        **{k: ci(v) for k, v in r.items()},
+                    }
+                if fresh_tr:
+                    r = heldout.per_seed_rates(*heldout.decode(fresh_tr), np.asarray(fresh_tr["bfs"]))
+                    other["fresh_train_maps"] = {
+                        "maps": len(fresh_tr["bfs"]),
+                        "bfs_mean": float(np.mean(fresh_tr["bfs"])),
+                        **{k: ci(v) for k, v in r.items()},
+                        "shift_vs_heldout": ci(r["success"] - held),
+                    }
+                    if seen.get("maps"):
+                        seen_r = heldout.per_seed_rates(*heldout.decode(seen), np.asarray(seen["bfs"]))
+                        other["seen_maps"]["gap_vs_fresh_train"] = ci(seen_r["success"] - r["success"])
+                curves = data["curves"]
+                fresh = [v for row in curves["fresh_maps"] for v in row if v is not None]
+                entry["algorithms"][cell.algorithm] = {
+                    **summ,
+                    **other,
+                    "diagnostics": {
+                        "validation_success_last": ci([row[-1] for row in curves["greedy_success"]]),
+                        "validation_success_trend": _slope(curves["greedy_success"]),
+                        "training_episode_success_last": ci(
+                            [
+                                np.nanmean([np.nan if v is None else v for v in row[-max(1, len(row) // 10) :]])
+                                for row in curves["success_rate"]
+                            ]
+                        ),
+                        "epsilon_final": curves["epsilon"][0][-1],
+                        "fresh_maps_min": min(fresh) if fresh else None,
+                        "fresh_maps_mean": float(np.mean(fresh)) if fresh else None,
+                    },
+                    "curves": {
+                        "env_steps": curves["env_steps"],
+                        "greedy_success": curves["greedy_success"],
+                        "greedy_optimal": curves["greedy_optimal"],
+                    },
+                    "paths": data["evaluation"][name]["paths"],
+                    "total_steps": cell.config.total_steps,
+                    "timing": data["timing"],
+                }
+            elif cell.kind == "paper" and name in data["evaluation"]:
+                s, h, length = heldout.decode(data["evaluation"][name])
+                entry["baselines"].setdefault("paper_fixed_map", {})[cell.algorithm] = {
+                    **summarize(s, h, length, ts.bfs, settings.seed),
+                    "own_map_success": float(np.mean(data["own_map"]["success"])),
+                    "own_map_optimal": float(np.mean(data["own_map"]["optimal"])),
+                    "paths": data["evaluation"][name]["paths"],
+                }
+        algs = entry["algorithms"]
+        if algs:
+            best = max(
+                algs, key=lambda a: (algs[a]["success"]["value"] or 0.0, -(algs[a]["length_ratio"]["value"] or 9))
+            )
+            b = algs[best]
+            entry["best"] = {
+                "algorithm": best,
+                "success": b["success"],
+                "length_ratio": b["length_ratio"],
+                "meets_target": bool(
+                    (b["success"]["value"] or 0) >= TARGET_SUCCESS
+                    and (b["length_ratio"]["value"] or math.inf) <= TARGET_RATIO
+                ),
+            }
+        doc["sizes"][name] = entry
+    target = doc["sizes"].get(size_name(TARGET_SIZE), {}).get("best")
+    doc["target"]["reached"] = None if target is None else target["meets_target"]
+    return doc
+
+
+def write_outputs(out: Path, doc: dict, test_sets: dict[str, MapSet]) -> list[Path]:
+    """The figures and summary.md (each written atomically)."""
+    figures = [("difficulty.png", report.figure_difficulty), ("heldout.png", report.figure_heldout)]
+    if any(e["algorithms"] for e in doc["sizes"].values()):
+        figures.insert(0, ("curves.png", report.figure_curves))
+    outputs = []
+    for name, fn in [*figures, ("gallery.png", lambda path, doc: report.figure_gallery(path, doc, test_sets))]:
+        with atomic_path(out / name) as tmp:
+            fn(tmp, doc)
+        outputs.append(out / name)
+    doc["figures"] = [p.name for p in outputs]
+    atomic_write(out / "summary.md", report.summary_markdown(doc))
+    return [*outputs, out / "summary.md", out / "results.json"]
+
+
+# =========================================================================== entry point
+
+
+def _finish(settings: Settings) -> int:
+    doc = run(settings).results
+    for name, e in doc["sizes"].items():
+        if "best" in e:
+            b = e["best"]
+            print(
+                f"{name}: best {b['algorithm']}: held-out success {report.pct(b['success'])},"
+                f" path length {report.fmt_ci(b['length_ratio'], 3)}x BFS"
+            )
+    reached = doc["target"]["reached"]
+    print(
+        f"target ({doc['target']['size']}: >= 90% success, <= 1.1x BFS): "
+        + ("not evaluated" if reached is None else ("reached" if reached else "not reached"))
+    )
+    print(f"wrote {settings.out}/ (summary.md, results.json, figures) in {clock(doc['timing']['wall_s'])}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry: 0 on success, 2 on bad flags (one line on stderr), 130 if interrupted."""
+    resume = "finished cells are saved in OUT/cells: rerun the same command"
+    return run_main(PROG, lambda: parse_args(argv), _finish, resume)

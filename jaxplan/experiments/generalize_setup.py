@@ -1,0 +1,270 @@
+"""The generalization experiment's settings (flags as a validated ``Settings``) and its training
+recipe: the random-map ``Config`` of each algorithm and size, measured on this CPU (see
+``RECIPE``), the fixed-map baseline and the map distribution with its reward shaping."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+from jaxplan.config import ALIASES, DQN_ALGORITHMS, coerce, preset
+from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
+from jaxplan.errors import UsageError, one_line
+from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
+
+PROG = "generalize.py"
+SCHEMA = "jaxplan.generalize/2"
+ALGORITHMS = DQN_ALGORITHMS  # the tabular learner has no observation of a new map
+DEFAULT_SIZES = ("5x5", "8x8")
+DEFAULT_SEEDS = 2  # the budget: see default_steps (more seeds, tighter intervals: --seeds 8)
+DEFAULT_TEST_MAPS = 1000
+DEFAULT_OUT = "results/generalize"
+DEFAULT_WALLS = 0.2
+DEFAULT_HAZARDS = 0.1
+SEEN_MAPS = 500  # at most this many maps of each seed's last pool are re-scored (maps it trained on)
+FRESH_MAPS = 500  # fresh training-split maps scored (the training distribution, not trained on)
+FRESH_SEED = 424_242  # training maps drawn to check that none is a held-out map
+TARGET_SIZE = (8, 8)
+BASELINE_MAP = "paper-5x5"  # the fixed-map agent's one map
+TARGET_SUCCESS = 0.90
+TARGET_RATIO = 1.10
+
+# How the agents are trained, measured on this 2-core CPU (held-out success of the greedy walk,
+# single-seed lanes of one vmapped program, 500 test-split maps):
+# - network: the value iteration network (``networks.ValueIterationNetwork``: a learned reward map,
+#   H + W + 4 shared-weight Bellman steps over the grid, the agent's cell read out). On 8x8, dqn,
+#   2 seeds, held-out success: CNN (two 3x3 convolutions + dense 128) 0.43-0.44 after 100k steps;
+#   VIN 0.72 / 0.56 after 100k; with its transition made a contraction (softmax neighbour weights
+#   times a learned discount < 1) 0.81 / 0.78 after 200k, where the unconstrained kernel left
+#   one seed of two at 0.02 (its initial kernel amplified V over the steps; lr 3e-4 or batch 128
+#   did not save it). An MLP on the flattened grid is ~30x cheaper per update but learns nothing
+#   on 8x8 (0.03-0.05 after 2M steps; the untrained network scores ~0.05, a random walk 0.17).
+#   On XLA:CPU the update dominates (VIN, 2 seeds: 16.8 ms per update vs 0.12 ms per env step),
+#   and a 3x3 convolution is run as a dense layer on each cell's neighbourhood (faster here).
+# - exploration matters most: epsilon annealed over the whole run to 0.2 (MLP, 5x5, 200k steps:
+#   0.72-0.78) against over the first sixth to 0.05 (0.32); discount 0.8 beats 0.9 (0.40-0.44
+#   vs 0.25-0.28) and 0.97 (0.08-0.23); lr 1e-3 with a slow hard target. The contracting VIN
+#   on 8x8 (dqn, 300k steps) does best at discount 0.9: 0.87 / 0.88 against 0.85 / 0.85 at 0.8
+#   (the default run before this one: it failed on long paths, 39% at BFS 10-13, 3% at 14+, where
+#   0.8^d leaves little signal) and 0.85 / 0.53 at 0.95 (unstable).
+# - budget: one update (batch 32) per 8 env steps on maps of up to 36 cells, per 16 beyond (on
+#   8x8, 100k steps: 0.43-0.44 in 322 s per 8, 0.32-0.36 in 145 s per 16: the cheaper rate wins
+#   per second); the hard target copy every ``TARGET_ENV_STEPS`` env steps. The VIN's held-out
+#   success was still rising at the end of 300k steps on 8x8 and of 60k on 5x5, hence 500k and
+#   150k by default.
+RECIPE: dict[str, Any] = dict(
+    obs_mode="grid",
+    network="vin",
+    hidden=(64,),
+    lr=1e-3,
+    discount=0.9,
+    buffer_size=50_000,
+    batch_size=32,
+    learning_starts=1_000,
+    eps_start=1.0,
+    eps_end=0.2,
+    num_eval_maps=100,
+)
+TARGET_ENV_STEPS = 8_000  # env steps between hard target copies (target_period * train_freq)
+# A small penalty for bumping into a wall or the border: the optimal policy is unchanged (a
+# shortest path never bumps) and a stuck greedy walk stops looking safe (MLP, 5x5: +0.07 held-out
+# success at 300k steps, 4 of 4 paired lanes).
+SHAPING = dict(reward_bump=-0.05, reward_step=0.0)
+ROWS = 40  # metrics rows per training run (curve resolution)
+EPS_FRACTION = 1.0  # share of the training steps over which epsilon anneals
+CHUNKS = 8  # compiled chunks per training run: the progress bar moves (and loggers write) between them
+QUICK = dict(seeds=2, test_maps=100, sizes=("5x5",), steps=6_000, rows=5, hidden=(32,))
+
+
+def train_freq_for(shape: tuple[int, int]) -> int:
+    """Env steps per gradient update: 8 on maps of up to 36 cells, 16 on larger ones."""
+    return 8 if shape[0] * shape[1] <= 36 else 16
+
+
+def default_steps(shape: tuple[int, int]) -> int:
+    """Env steps per training run (prefill included) for maps of ``shape``: what fits the whole
+    default run in well under 30 minutes on a loaded 2-core CPU."""
+    table = {(5, 5): 150_000, (8, 8): 500_000}
+    h, w = shape
+    return table.get((h, w), int(round(2_000 * h * w, -4)))
+
+
+def max_steps_for(shape: tuple[int, int]) -> int:
+    """Env time limit on ``shape`` maps: 1.25x the cell count, at least 50 (a stuck agent wastes
+    at most that many steps of a fresh map; the longest BFS path is far shorter)."""
+    return max(50, int(1.25 * shape[0] * shape[1]))
+
+
+# =========================================================================== settings
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Everything a run depends on (the resolved command line)."""
+
+    algorithms: tuple[str, ...] = ALGORITHMS
+    sizes: tuple[tuple[int, int], ...] = ((5, 5), (8, 8))
+    seeds: int = DEFAULT_SEEDS
+    seed: int = 0
+    steps: int | None = None  # None: ``default_steps`` per size
+    walls: float = DEFAULT_WALLS
+    hazards: float = DEFAULT_HAZARDS
+    test_maps: int = DEFAULT_TEST_MAPS
+    network: str = RECIPE["network"]
+    hidden: tuple[int, ...] = RECIPE["hidden"]
+    rows: int = ROWS
+    out: str = DEFAULT_OUT
+    quick: bool = False
+    baseline: bool = True
+    workers: int = 2
+    cache: bool = True
+    cache_dir: str | None = None
+    logdir: str | None = None
+    progress: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["sizes"] = [size_name(s) for s in self.sizes]
+        d["hidden"] = list(self.hidden)
+        d["algorithms"] = list(self.algorithms)
+        return d
+
+
+def size_name(shape: tuple[int, int]) -> str:
+    return f"{shape[0]}x{shape[1]}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog=PROG, description="Train on a stream of random maps, score on held-out maps against BFS.")
+    p.add_argument("--algorithms", default=None, help=f"comma list among {','.join(ALGORITHMS)} (default all four)")
+    p.add_argument("--sizes", default=None, help="comma list of map sizes HxW (default 5x5,8x8; --quick 5x5)")
+    p.add_argument(
+        "--seeds", type=int_at_least(1), default=None, help=f"seeds per algorithm and size (default {DEFAULT_SEEDS})"
+    )
+    p.add_argument(
+        "--steps",
+        type=int_at_least(2),
+        default=None,
+        help="env steps per training run, prefill included, rounded to whole metrics rows"
+        " (default per size: 5x5 150000, 8x8 500000)",
+    )
+    p.add_argument("--walls", type=probability, default=DEFAULT_WALLS, help="wall density (default 0.2)")
+    p.add_argument("--hazards", type=probability, default=DEFAULT_HAZARDS, help="hazard density (default 0.1)")
+    p.add_argument(
+        "--test-maps", type=int_at_least(1), default=None, help=f"held-out maps per size (default {DEFAULT_TEST_MAPS})"
+    )
+    p.add_argument(
+        "--network", choices=("vin", "cnn", "mlp"), default=RECIPE["network"], help="Q-network (default vin)"
+    )
+    p.add_argument("--hidden", default=None, help="dense widths after the torso, comma list (default 64)")
+    p.add_argument("--rows", type=int_at_least(1), default=None, help=f"metrics rows per run (default {ROWS})")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument(
+        "--quick", action="store_true", help="a tiny run for tests (2 seeds, 5x5, 100 maps, 6000 steps, hidden 32)"
+    )
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="base random seed of the training runs")
+    p.add_argument("--no-baseline", action="store_true", help="skip the paper's fixed-map agent")
+    add_jax_flags(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+    return p
+
+
+def _sizes(text: str, walls: float, hazards: float) -> tuple[tuple[int, int], ...]:
+    out = []
+    for part in text.split(","):
+        shape = random_map_shape(f"random-{part.strip()}")
+        if shape is None:
+            raise UsageError(f"--sizes: {part.strip()!r} is not of the form HxW (e.g. 8x8)")
+        problems = distribution_problems(f"random-{part.strip()}", walls, hazards)
+        if problems:
+            raise UsageError(f"--sizes/--walls/--hazards: {problems[0]}")
+        if shape in out:
+            raise UsageError(f"--sizes: {part.strip()} is listed twice")
+        out.append(shape)
+    return tuple(out)
+
+
+def parse_args(argv: list[str] | None = None) -> Settings:
+    """The run's ``Settings``; ``UsageError`` (or argparse's ``SystemExit``) on bad flags."""
+    a = build_parser().parse_args(argv)
+    q = a.quick
+    sizes = _sizes(a.sizes or ",".join(QUICK["sizes"] if q else DEFAULT_SIZES), a.walls, a.hazards)
+    settings = Settings(
+        algorithms=names(a.algorithms, "--algorithms", ALGORITHMS, ALIASES) if a.algorithms else ALGORITHMS,
+        sizes=sizes,
+        seeds=a.seeds or (QUICK["seeds"] if q else DEFAULT_SEEDS),
+        seed=a.seed,
+        steps=a.steps or (QUICK["steps"] if q else None),
+        walls=a.walls,
+        hazards=a.hazards,
+        test_maps=a.test_maps or (QUICK["test_maps"] if q else DEFAULT_TEST_MAPS),
+        network=a.network,
+        hidden=coerce("hidden", a.hidden) if a.hidden else (QUICK["hidden"] if q else RECIPE["hidden"]),
+        rows=a.rows or (QUICK["rows"] if q else ROWS),
+        out=a.out,
+        quick=q,
+        baseline=not a.no_baseline,
+        workers=a.workers,
+        cache=not a.no_cache,
+        cache_dir=a.cache_dir,
+        logdir=a.logdir,
+        progress=not a.no_progress,
+    )
+    out = Path(settings.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {settings.out} exists and is not a folder")
+    for shape in settings.sizes:  # validate every training config before anything is compiled
+        for alg in settings.algorithms:
+            try:
+                training_config(alg, shape, settings)
+            except ValueError as e:
+                raise UsageError(f"{alg} on {size_name(shape)}: {one_line(e)}") from None
+    return settings
+
+
+# =========================================================================== configs
+
+
+def training_config(algorithm: str, shape: tuple[int, int], settings: Settings):
+    """The random-map training ``Config`` of ``algorithm`` on ``shape`` maps."""
+    steps = settings.steps or default_steps(shape)
+    learning_starts = RECIPE["learning_starts"]
+    freq = train_freq_for(shape)
+    rows = max(1, min(settings.rows, (steps - learning_starts) // freq))
+    unit = math.lcm(100, freq)  # tidy rows: a multiple of 100 and of train_freq
+    if (steps - learning_starts) / rows < unit:
+        unit = freq
+    log_every = max(unit, int(round((steps - learning_starts) / rows / unit)) * unit)
+    rows = max(1, int(round((steps - learning_starts) / log_every)))  # the total closest to ``steps``
+    total = learning_starts + rows * log_every
+    fields = dict(RECIPE)
+    fields.update(
+        map=f"random-{size_name(shape)}",
+        network=settings.network,
+        hidden=tuple(settings.hidden),
+        total_steps=total,
+        log_every=log_every,
+        train_freq=freq,
+        target_period=max(1, TARGET_ENV_STEPS // freq),
+        eps_decay_steps=max(1, int(total * EPS_FRACTION)),
+        max_steps=max_steps_for(shape),
+        wall_density=settings.walls,
+        hazard_density=settings.hazards,
+        buffer_size=min(RECIPE["buffer_size"], total),
+        num_eval_maps=min(RECIPE["num_eval_maps"], settings.test_maps),
+    )
+    return preset(algorithm, "default", **fields)
+
+
+def baseline_config(algorithm: str):
+    """The fixed-map agent: trained on paper-5x5 alone (``preset(algorithm, "default")``, its own
+    one-hot observation of the agent's cell): it can only replay the route of that map."""
+    return preset(algorithm, "default", map=BASELINE_MAP)
+
+
+def training_distribution(config):
+    """The map distribution (``MapDistribution``) of a training config, with ``SHAPING``."""
+    return make_distribution(config.wall_density, config.hazard_density, config.max_steps, **SHAPING)

@@ -1,0 +1,202 @@
+"""Held-out maps for the generalization experiment, and the statistics of scoring on them.
+
+The held-out set of a size: ``n`` maps from ``jax.vmap(random_params)`` with ``split="test"``
+(only (start, goal) pairs reserved by ``generator.held_out_pair``; the training split never uses
+one, so no training map can equal a test map) from the fixed key ``TEST_SEED``, with the
+trainer's generator settings: a ``jaxplan.env.mapset.MapSet``, saved as ``HxW.npz`` (cells,
+start, goal, BFS length, how it was made) and ``HxW.txt`` (ASCII maps) so others can score on
+the same maps (``load_maps``). Agents are scored with ``jaxplan.training.evaluation``; here are
+the per-seed rates with bootstrap intervals, overall and by BFS length.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxplan.env.generator import held_out_pair, random_params
+from jaxplan.env.mapset import MapSet
+from jaxplan.env.random_maps import RandomMapGridWorld
+from jaxplan.report import stats
+from jaxplan.training.files import atomic_path, atomic_write
+from jaxplan.training.programs import program
+from jaxplan.training.sources import map_source
+
+TEST_SEED = 60_601  # key of the held-out maps (the trainer's validation maps use EVAL_MAPS_SEED)
+LEAK_CHECK_MAPS = 20_000
+RANDOM_WALKS = 8  # random-policy walks per map (the "seeds" of that baseline's intervals)
+GALLERY_QUANTILES = (0.3, 0.6, 0.85, 1.0)  # BFS-length quantiles of the gallery maps, per size
+N_BOOT = 2000
+# Difficulty buckets by BFS length from the start: [lo, hi] moves (hi None: and longer).
+BUCKETS = ((1, 2), (3, 4), (5, 6), (7, 9), (10, 13), (14, None))
+
+
+def make_test_set(shape, n: int, walls: float, hazards: float, seed: int = TEST_SEED) -> MapSet:
+    """``n`` held-out maps of ``shape``: ``jax.vmap(random_params)`` with ``split="test"`` and the
+    trainer's generator settings, from ``jax.random.key(seed)``."""
+    shape = tuple(shape)
+    tries = RandomMapGridWorld(shape, "grid", split="train").max_tries  # the trainer's rejection sampling
+
+    def build():
+        def generate(keys, walls, hazards):
+            return jax.vmap(lambda k: random_params(k, shape, walls, hazards, max_tries=tries, split="test"))(keys)
+
+        return jax.jit(generate)
+
+    keys = jax.random.split(jax.random.key(seed), n)
+    maps = program(("test_maps", shape), build)(keys, walls, hazards)
+    return MapSet.from_params(maps, seed=seed, walls=walls, hazards=hazards, split="test")
+
+
+def draw_training_maps(config, dist, n: int, seed: int = 1):
+    """``n`` maps (batched ``EnvParams``) from the trainer's own training generator (split
+    ``"train"``) for the map distribution ``dist``: what the training stream of ``config`` is made of."""
+    env = map_source(config).env
+    keys = jax.random.split(jax.random.key(seed), n)
+
+    def build():
+        return jax.jit(jax.vmap(env.sample_layout, in_axes=(0, None)))
+
+    return program(("train_maps", config.map_shape), build)(keys, dist)
+
+
+def reserved_pairs(shape, start, goal) -> np.ndarray:
+    """(M,) bool: whether each map's (start, goal) pair is reserved for the test split."""
+    h, w = shape
+    start, goal = np.asarray(start), np.asarray(goal)
+    s = jnp.asarray(start[:, 0] * w + start[:, 1])
+    g = jnp.asarray(goal[:, 0] * w + goal[:, 1])
+    return np.asarray(held_out_pair(s, g, h * w))
+
+
+def leak_check(config, dist, test: MapSet, n_train: int = LEAK_CHECK_MAPS, seed: int = 1) -> dict:
+    """Draw ``n_train`` training maps with the trainer's generator and compare with the test set."""
+    train = MapSet.from_params(draw_training_maps(config, dist, n_train, seed))
+    test_keys = set(test.map_keys())
+    train_keys = train.map_keys()
+    return {
+        "train_maps_drawn": int(n_train),
+        "distinct_train_maps": len(set(train_keys)),
+        "test_maps": len(test),
+        "distinct_test_maps": len(test_keys),
+        "coinciding_maps": sum(k in test_keys for k in train_keys),
+        "test_pairs_reserved": float(reserved_pairs(test.shape, test.start, test.goal).mean()),
+        "train_pairs_reserved": float(reserved_pairs(train.shape, train.start, train.goal).mean()),
+    }
+
+
+def gallery_indices(bfs: np.ndarray, quantiles=GALLERY_QUANTILES) -> list[int]:
+    """Held-out maps shown in the gallery: the first map at each BFS-length quantile (distinct)."""
+    out: list[int] = []
+    for q in quantiles:
+        target = np.quantile(bfs, q, method="lower")
+        for i in np.flatnonzero(bfs == target):
+            if int(i) not in out:
+                out.append(int(i))
+                break
+    return out
+
+
+def save_maps(folder: str | os.PathLike, maps: MapSet, title: str = "") -> tuple[Path, Path]:
+    """``folder/HxW.npz`` and ``folder/HxW.txt``, each written atomically."""
+    folder = Path(folder)
+    npz = folder / f"{maps.name}.npz"
+    with atomic_path(npz) as tmp:
+        np.savez_compressed(tmp, cells=maps.cells, start=maps.start, goal=maps.goal, bfs=maps.bfs, **maps.info)
+    head = f"; {len(maps)} {maps.name} maps ({title or json.dumps(maps.info)}); S start, G goal, # wall, X hazard"
+    lines = [head + ", . empty; a blank line and a ';' line before each map"]
+    for i, text in enumerate(maps.ascii()):
+        lines += ["", f"; map {i}: BFS length {int(maps.bfs[i])}", text]
+    atomic_write(folder / f"{maps.name}.txt", "\n".join(lines) + "\n")
+    return npz, folder / f"{maps.name}.txt"
+
+
+def load_maps(path: str | os.PathLike) -> MapSet:
+    """A set saved by ``save_maps`` (``test_maps/HxW.npz``); ``.params()`` gives batched EnvParams
+    for ``jaxplan.training.evaluation.evaluate_on_maps``."""
+    with np.load(path) as z:
+        info = {k: z[k].item() for k in z.files if k not in ("cells", "start", "goal", "bfs")}
+        maps = MapSet(z["cells"].astype(np.int8), z["start"].astype(np.int32), z["goal"].astype(np.int32), info)
+        maps.__dict__["bfs"] = z["bfs"].astype(np.int32)  # the cached property, as saved
+    return maps
+
+
+# =========================================================================== statistics
+
+
+def ci(values, seed: int = 0) -> dict:
+    return stats.bootstrap_ci(np.asarray(values, np.float64), "mean", n_boot=N_BOOT, seed=seed).to_dict()
+
+
+def per_seed_rates(success, hazard, length, bfs, mask=None) -> dict[str, np.ndarray]:
+    """Per seed (rows of the (S, M) arrays) over the maps in ``mask``: success, hazard and
+    optimal rates and the mean path-length ratio to BFS over the maps reached (nan if none).
+    ``bfs`` and ``mask`` are (M,) (the same maps for every seed) or (S, M)."""
+    success, hazard, length = np.asarray(success, bool), np.asarray(hazard, bool), np.asarray(length, np.float64)
+    bfs = np.broadcast_to(np.asarray(bfs, np.float64), success.shape)  # (M,) shared or (S, M) per seed
+    mask = np.ones(success.shape, bool) if mask is None else np.broadcast_to(np.asarray(mask, bool), success.shape)
+    n = np.maximum(mask.sum(1), 1)
+    ratio = length / np.maximum(bfs, 1.0)
+    ok = success & mask
+    with np.errstate(invalid="ignore"):
+        mean_ratio = np.where(ok.sum(1) > 0, (ratio * ok).sum(1) / np.maximum(ok.sum(1), 1), np.nan)
+    return {
+        "success": (success & mask).sum(1) / n,
+        "hazard": (hazard & mask).sum(1) / n,
+        "optimal": (ok & (length == bfs)).sum(1) / n,
+        "length_ratio": mean_ratio,
+    }
+
+
+def bucket_label(lo: int, hi: int | None) -> str:
+    return f"{lo}+" if hi is None else (f"{lo}" if lo == hi else f"{lo}-{hi}")
+
+
+def summarize(success, hazard, length, bfs, seed: int = 0) -> dict:
+    """Per-seed rates and their 95% bootstrap intervals over seeds, overall and by BFS length."""
+    bfs = np.asarray(bfs)
+    rates = per_seed_rates(success, hazard, length, bfs)
+    out: dict[str, Any] = {
+        "per_seed": {k: [None if not math.isfinite(v) else float(v) for v in r] for k, r in rates.items()},
+        **{k: ci(r, seed) for k, r in rates.items()},
+        "buckets": [],
+    }
+    for lo, hi in BUCKETS:
+        mask = (bfs >= lo) & (bfs <= (hi if hi is not None else bfs.max(initial=0)))
+        if not mask.any():
+            continue
+        r = per_seed_rates(success, hazard, length, bfs, mask)
+        out["buckets"].append(
+            {
+                "bucket": bucket_label(lo, hi),
+                "lo": lo,
+                "hi": hi,
+                "maps": int(mask.sum()),
+                **{k: ci(v, seed) for k, v in r.items()},
+            }
+        )
+    return out
+
+
+def encode(ev: dict) -> dict:
+    """Walk outcomes (S, M) in a compact JSON form (a 0/1 string per seed), paths as lists."""
+    return {
+        "success": ["".join("1" if v else "0" for v in row) for row in ev["success"]],
+        "hazard": ["".join("1" if v else "0" for v in row) for row in ev["hazard"]],
+        "length": [row.tolist() for row in ev["length"]],
+        "paths": ev["paths"],
+    }
+
+
+def decode(data: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(success, hazard, length) (S, M) arrays back from a cell file's evaluation entry."""
+    success = np.array([[c == "1" for c in row] for row in data["success"]], bool)
+    hazard = np.array([[c == "1" for c in row] for row in data["hazard"]], bool)
+    return success, hazard, np.asarray(data["length"], np.int32)

@@ -1,0 +1,361 @@
+"""The fused training loop as pure functions of ``(config, state)``.
+
+Shape of a run (``Config`` fields in brackets)::
+
+    init:  network, optimizer, empty buffer, env reset, V* by value iteration
+    prefill scan: [learning_starts] env steps, no learning
+    rows scan [num_rows]:                       -> one ``Metrics`` row each  (``row``)
+        the row's randomness in one PRNG call (``row_noise``)
+        updates scan [log_every / train_freq]:  (``update_cycle``)
+            env steps scan [train_freq] (``act``); one gradient update and target update (``learn``)
+
+Every step is unconditional (no ``lax.cond`` on batched predicates), so under ``vmap`` the
+program does only the work it needs. Everything that differs between one fixed map and a
+fresh random map per episode is asked of the config's map source (``sources.map_source``).
+``make_train(config)`` gives a pure ``train(key)``: ``jax.jit(jax.vmap(make_train(config)))(keys)``.
+The driver (``jaxplan.training.driver``) jits, vmaps, shards, chunks and checkpoints these.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxplan import planning
+from jaxplan.agents.losses import td_error, td_loss
+from jaxplan.agents.networks import NUM_ACTIONS, make_network
+from jaxplan.agents.noise import uniform_index, unit_uniform
+from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
+from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
+from jaxplan.config import Config, HyperParams
+from jaxplan.env import observation_shape, observe
+from jaxplan.env.types import EnvParams
+from jaxplan.training.sources import MapSource, map_source
+from jaxplan.training.state import CycleNoise, Metrics, StepInfo, TrainResult, TrainState
+
+Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
+NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
+
+
+class Parts(NamedTuple):
+    """The objects a config's program is built from (made once per config)."""
+
+    network: Any  # a flax module: obs (..., *obs_shape) -> Q (..., NUM_ACTIONS)
+    tx: optax.GradientTransformation  # the update direction (the traced lr multiplies it)
+    source: MapSource  # where the maps come from
+    obs_shape: tuple[int, ...]
+
+
+def _optimizer(config: Config) -> optax.GradientTransformation:
+    """The update direction; the (traced) learning rate multiplies it in ``learn``."""
+    direction = {
+        "adam": optax.scale_by_adam(),
+        "rmsprop": optax.scale_by_rms(decay=0.9, eps=1e-8),
+        "sgd": optax.identity(),
+    }[config.optimizer]
+    if config.max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)
+    return direction
+
+
+@functools.lru_cache(maxsize=64)
+def parts(config: Config) -> Parts:
+    """The network, optimizer and map source of ``config`` (cached: configs are frozen)."""
+    obs_shape = observation_shape(config.obs_mode, config.map_shape)
+    network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
+    return Parts(network, _optimizer(config), map_source(config), obs_shape)
+
+
+def as_typed_key(key) -> chex.PRNGKey:
+    """A typed key from a typed key, a legacy uint32 (2,) key, or an integer seed."""
+    key = jnp.asarray(key)
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    if key.dtype == jnp.uint32 and key.shape == (2,):
+        return jax.random.wrap_key_data(key)
+    return jax.random.key(key)
+
+
+def seed_keys(seed: int, n: int) -> chex.PRNGKey:
+    """``n`` independent typed keys for seeds 0..n-1 of a run with base ``seed``."""
+    return jax.random.split(jax.random.key(seed), n)
+
+
+def default_env_params(config: Config):
+    """The config's map (``EnvParams``) or map distribution (``MapDistribution``)."""
+    return parts(config).source.default_params()
+
+
+def batch_inputs(config: Config, seeds: int, hparams=None, env_params=None) -> tuple[HyperParams, Any]:
+    """``(hparams, env_params)`` with the config's defaults filled in and a leading seed axis.
+
+    Leaf by leaf: a single value (the shape of the default's leaf) is broadcast to every seed;
+    a leaf already batched (``(seeds, *shape)``) passes through. Anything else, or params of
+    the wrong kind, raises a ``ValueError`` naming the leaf.
+    """
+    out = []
+    for name, given, default in (
+        ("hparams", hparams, config.hyperparams()),
+        ("env_params", env_params, default_env_params(config)),
+    ):
+        if given is None:
+            given = default
+        elif jax.tree.structure(given) != jax.tree.structure(default):  # type: ignore[operator]
+            raise ValueError(
+                f"{name}: a {type(given).__name__}; rule: {type(default).__name__} for this config"
+                + (" (a random-map config takes a MapDistribution, not maps)" if config.random_maps else "")
+            )
+        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(default)[0]]
+
+        def batch(path, x, d, name=name):
+            shape, want = jnp.shape(x), jnp.shape(d)
+            if shape == want:
+                return jnp.broadcast_to(x, (seeds, *want))
+            if shape != (seeds, *want):
+                raise ValueError(
+                    f"{name}{path}: shape {shape}; rule: {want} for every seed, or ({seeds}, *{want}) batched"
+                )
+            return x
+
+        leaves = [
+            batch(p, x, d) for p, x, d in zip(paths, jax.tree.leaves(given), jax.tree.leaves(default), strict=True)
+        ]
+        out.append(jax.tree.unflatten(jax.tree.structure(default), leaves))
+    return out[0], out[1]
+
+
+# --------------------------------------------------------------------------- pieces
+
+
+def q_values(config: Config, params, env_params: EnvParams) -> chex.Array:
+    """Q at every cell of one map: (H, W, 4)."""
+    h, w = env_params.cells.shape
+    rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
+    pos = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
+    obs = jax.vmap(lambda p: observe(config.obs_mode, p, env_params))(pos)
+    return parts(config).network.apply(params, obs).reshape(h, w, -1)
+
+
+def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, StepInfo]:
+    """One epsilon-greedy env step from the uniforms ``u`` (NOISE_PER_STEP,), stored in the buffer."""
+    p = parts(config)
+    hp, env_params = state.hparams, state.env_params
+    eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
+    q = p.network.apply(state.params, state.obs)
+    action = epsilon_greedy_uniform(u, q, eps)
+    # Neither env draws randomness in step (a fixed map resets to its start; random maps come
+    # from the pool refilled per row), so ``state.key`` is passed for the contract only.
+    obs, env_state, reward, terminated, truncated, info = p.source.env.step(
+        state.key, state.env_state, action, env_params
+    )
+    buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
+    done = terminated | truncated
+    ep_return = state.ep_return + reward
+    ep_length = state.ep_length + 1
+    v_here = p.source.v_star_at(state, state.env_state.pos)
+    q_max = jnp.max(q)
+    step = StepInfo(
+        q_max=q_max,
+        v_star=v_here,
+        done=done,
+        ep_return=jnp.where(done, ep_return, 0.0),
+        ep_length=jnp.where(done, ep_length, 0),
+        success=info["reached_goal"],
+        hazard=info["hit_hazard"],
+    )
+    state = state.replace(
+        buffer=buffer,
+        env_state=env_state,
+        obs=obs,
+        env_steps=state.env_steps + 1,
+        ep_return=jnp.where(done, 0.0, ep_return),
+        ep_length=jnp.where(done, 0, ep_length),
+        q_running=Q_RUNNING_DECAY * state.q_running + (1 - Q_RUNNING_DECAY) * q_max,
+        v_running=Q_RUNNING_DECAY * state.v_running + (1 - Q_RUNNING_DECAY) * v_here,
+    )
+    return state, step
+
+
+def loss(config: Config, params, target_params, batch: Transition, hparams: HyperParams) -> chex.Array:
+    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target."""
+    network = parts(config).network
+    q_tm1 = network.apply(params, batch.obs)  # (B, 4)
+    q_t_target = network.apply(target_params, batch.next_obs)  # (B, 4)
+    q_t_online = jax.lax.stop_gradient(network.apply(params, batch.next_obs))  # (B, 4)
+    discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
+    td = jax.vmap(td_error, in_axes=(0, 0, 0, 0, 0, 0, None))(
+        q_tm1, batch.action, batch.reward, discount_t, q_t_target, q_t_online, hparams.double
+    )
+    return td_loss(td, config.loss)
+
+
+def learn(config: Config, state: TrainState, slots: chex.Array | None = None) -> tuple[TrainState, chex.Array]:
+    """One gradient update on the batch at replay ``slots`` (batch_size,), then the (periodic,
+    maybe soft) target update. Without ``slots``, a uniform batch is drawn with a key split
+    from ``state.key``.
+    """
+    hp = state.hparams
+    if slots is None:
+        new_key, key = jax.random.split(state.key)
+        state = state.replace(key=new_key)
+        slots = sample_slots(key, state.buffer.size, (config.batch_size,))
+    batch = replay_gather(state.buffer, slots)
+    value, grads = jax.value_and_grad(functools.partial(loss, config))(state.params, state.target_params, batch, hp)
+    direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, jax.tree.map(lambda d: -hp.lr * d, direction))
+    learn_steps = state.learn_steps + 1
+    # Every target_period learn steps, move the target toward the online net by tau (optax's
+    # Polyak step; tau = 1 is a hard copy). An explicit select rather than
+    # optax.periodic_update's lax.cond, whose predicate differs per vmapped seed.
+    due = learn_steps % hp.target_period == 0
+    blended = optax.incremental_update(params, state.target_params, hp.tau)
+    target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
+    state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
+    return state, value
+
+
+def update_cycle(config: Config, state: TrainState, noise: CycleNoise):
+    """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``."""
+    state, steps = jax.lax.scan(functools.partial(act, config), state, noise.act)
+    state, value = learn(config, state, noise.slots)
+    return state, (steps, value)
+
+
+def row_noise(config: Config, key: chex.PRNGKey, buffer: Replay) -> CycleNoise:
+    """The noise of a row's ``updates_per_row`` cycles, leading axis (updates_per_row,).
+
+    Every env step adds one transition, so the buffer's size at each cycle's update is
+    known in advance and the replay slots can be drawn before the row runs.
+    """
+    n_cycles = config.updates_per_row
+    n_act = n_cycles * config.train_freq * NOISE_PER_STEP
+    bits = jax.random.bits(key, (n_act + n_cycles * config.batch_size,))  # flat: compiles fastest
+    uniforms = unit_uniform(bits[:n_act]).reshape(n_cycles, config.train_freq, NOISE_PER_STEP)
+    size = jnp.minimum(buffer.size + config.train_freq * jnp.arange(1, n_cycles + 1), buffer.capacity)
+    slots = uniform_index(bits[n_act:].reshape(n_cycles, config.batch_size), size[:, None])
+    return CycleNoise(act=uniforms, slots=slots)
+
+
+def row(config: Config, state: TrainState, _=None) -> tuple[TrainState, Metrics]:
+    """``log_every`` env steps of training and one metrics row."""
+    source = parts(config).source
+    key, key_noise, key_pool = jax.random.split(state.key, 3)
+    state = source.refill(key_pool, state.replace(key=key))
+    noise = row_noise(config, key_noise, state.buffer)
+    state, (steps, losses) = jax.lax.scan(functools.partial(update_cycle, config), state, noise)
+    hp = state.hparams
+    scores, fresh = source.scores(functools.partial(q_values, config), state)
+    n_ep = steps.done.sum()
+
+    def per_episode(x):
+        return jnp.where(n_ep > 0, x.sum() / jnp.maximum(n_ep, 1), jnp.nan)
+
+    metrics = Metrics(
+        env_steps=state.env_steps,
+        loss=losses.mean(),
+        epsilon=linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps),
+        q_running=state.q_running,
+        v_running=state.v_running,
+        q_visited=steps.q_max.mean(),
+        v_visited=steps.v_star.mean(),
+        bias_mean=scores.bias_mean,
+        bias_start=scores.bias_start,
+        q_start=scores.q_start,
+        episodes=n_ep.astype(jnp.int32),
+        episode_return=per_episode(steps.ep_return),
+        episode_length=per_episode(steps.ep_length.astype(jnp.float32)),
+        success_rate=per_episode(steps.success.astype(jnp.float32)),
+        hazard_rate=per_episode(steps.hazard.astype(jnp.float32)),
+        greedy_success=scores.success,
+        greedy_optimal=scores.optimal,
+        greedy_length=scores.length,
+        fresh_maps=jnp.asarray(fresh, jnp.float32),
+    )
+    return state, metrics
+
+
+# --------------------------------------------------------------------------- a whole run
+
+
+def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, env_params=None) -> TrainState:
+    """A fresh carry, after the prefill scan of ``learning_starts`` env steps."""
+    p = parts(config)
+    hparams = config.hyperparams() if hparams is None else hparams
+    env_params = p.source.default_params() if env_params is None else env_params
+    key_net, key_reset, key_run = jax.random.split(as_typed_key(key), 3)
+    obs, env_state = p.source.env.reset(key_reset, env_params)
+    params = p.network.init(key_net, obs)
+    v_star, eval_maps = p.source.oracle(env_params, hparams.discount)
+    state = TrainState(
+        params=params,
+        target_params=params,
+        opt_state=p.tx.init(params),
+        buffer=replay_init(config.buffer_size, p.obs_shape),
+        env_state=env_state,
+        obs=obs,
+        key=key_run,
+        env_steps=jnp.zeros((), jnp.int32),
+        learn_steps=jnp.zeros((), jnp.int32),
+        ep_return=jnp.zeros((), jnp.float32),
+        ep_length=jnp.zeros((), jnp.int32),
+        q_running=jnp.zeros((), jnp.float32),
+        v_running=jnp.zeros((), jnp.float32),
+        hparams=hparams,
+        env_params=env_params,
+        v_star=v_star,
+        eval_maps=eval_maps,
+    )
+    key, key_act = jax.random.split(state.key)
+    bits = jax.random.bits(key_act, (config.learning_starts * NOISE_PER_STEP,))  # flat, see row_noise
+    uniforms = unit_uniform(bits).reshape(config.learning_starts, NOISE_PER_STEP)
+    state, _ = jax.lax.scan(functools.partial(act, config), state.replace(key=key), uniforms)
+    return state
+
+
+def run(config: Config, state: TrainState, num_rows: int) -> tuple[TrainState, Metrics]:
+    """Continue training for ``num_rows`` metrics rows (``num_rows * log_every`` env steps)."""
+    return jax.lax.scan(functools.partial(row, config), state, None, length=num_rows)
+
+
+def evaluate(config: Config, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:
+    """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4)).
+
+    On random maps: means over the validation maps (``length_ratio`` over the maps whose
+    walk succeeds, nan if none), and Q of shape (M, H, W, 4).
+    """
+    return parts(config).source.evaluate(functools.partial(q_values, config), state)
+
+
+def evaluate_maps(config: Config, params, maps: EnvParams) -> tuple[planning.Evaluation, chex.Array]:
+    """Greedy policy of ``params`` on a batch of maps (M, ...): per-map Evaluation (M,) and Q (M, H, W, 4).
+
+    Works for any agent whose observation can be computed on those maps (a fixed-map agent
+    too: that is the baseline that cannot generalise).
+    """
+
+    def one(m):
+        q_all = q_values(config, params, m)
+        return planning.evaluate_policy(q_all, m), q_all
+
+    return jax.vmap(one)(maps)
+
+
+def train_one(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, env_params=None) -> TrainResult:
+    """A whole run of one seed: init (with prefill), every metrics row, and the final evaluation."""
+    state = init(config, key, hparams, env_params)
+    state, metrics = run(config, state, config.num_rows)
+    evaluation, q_all = evaluate(config, state)
+    return TrainResult(state=state, metrics=metrics, evaluation=evaluation, q_table=q_all)
+
+
+def make_train(config: Config):
+    """A pure ``train(key, hparams=None, env_params=None) -> TrainResult`` for ``config``.
+
+    Use it as ``jax.jit(jax.vmap(make_train(config)))(keys)``.
+    """
+    return functools.partial(train_one, config)
