@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format compare sweep bench generalize clean
+.PHONY: venv test test-fast lint format compare sweep suite bench generalize clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,9 @@ compare: $(STAMP)  ## the main job: the paper's comparison
 
 sweep: $(STAMP)
 	$(PY) experiments/sweep.py $(ARGS)
+
+suite: $(STAMP)  ## the default preset on the map suite and every preset map (results/suite/by_shape.md)
+	$(PY) experiments/sweep.py --spec experiments/suite.toml $(ARGS)
 
 bench: $(STAMP)
 	$(PY) experiments/bench.py $(ARGS)

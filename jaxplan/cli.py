@@ -108,6 +108,8 @@ def _count(flags) -> str:
 
 
 def cmd_train(args) -> int:
+    if args.stop_every_cell and not args.stop_when_solved:
+        raise CLIError("--stop-every-cell: needs --stop-when-solved K; e.g. --stop-when-solved 3 --stop-every-cell")
     config_flags = any(x is not None for x in (args.algorithm, args.preset, args.map, args.config)) or args.set
     seeds, seed = args.seeds, args.seed
     saved = Path(args.out) / "config.json" if args.out else None
@@ -127,6 +129,7 @@ def cmd_train(args) -> int:
     from jaxplan.training import checkpoint, runtime
     from jaxplan.training.driver import train
     from jaxplan.training.loggers import CSVLogger, ProgressLogger, TensorBoardLogger
+    from jaxplan.training.outcome import NEVER, SolvedStop, diverged_rows
 
     devices = args.devices or (int(os.environ[runtime.ENV_VAR]) if os.environ.get(runtime.ENV_VAR) else None)
     if devices:
@@ -147,29 +150,42 @@ def cmd_train(args) -> int:
     loggers = [] if args.quiet else [ProgressLogger("  train")]
     if args.logdir:
         loggers += [TensorBoardLogger(args.logdir), CSVLogger(Path(args.logdir) / "metrics.csv")]
+    stop = SolvedStop(args.stop_when_solved, args.stop_every_cell) if args.stop_when_solved else None
     t0 = time.perf_counter()
     try:
         result = train(
-            config, seeds, seed, out_dir=out, chunk_rows=args.chunk_rows, resume=args.resume, loggers=loggers
+            config,
+            seeds,
+            seed,
+            out_dir=out,
+            chunk_rows=args.chunk_rows,
+            resume=args.resume,
+            loggers=loggers,
+            stop=stop,
         )
     except checkpoint.CheckpointError as e:
         raise CLIError(str(e)) from None
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; continue with: {PROG} train --resume --out {out}", file=sys.stderr)
         return 130
-    print(train_summary(config, result, seeds, out, time.perf_counter() - t0))
+    print(train_summary(config, result, seeds, out, time.perf_counter() - t0, stop))
+    if (diverged_rows(result.metrics) != NEVER).all():
+        print(f"{PROG}: error: every seed diverged (see above)", file=sys.stderr)
+        return 1
     return 0
 
 
-def train_summary(config, result, seeds: int, out: str | None = None, elapsed: float | None = None) -> str:
-    """The one-screen summary of a ``TrainResult``."""
+def train_summary(config, result, seeds: int, out: str | None = None, elapsed: float | None = None, stop=None) -> str:
+    """The one-screen summary of a ``TrainResult``: the greedy policy, loss and bias, when the
+    seeds were solved, whether the run stopped early, and which seeds diverged (with a fix)."""
     import numpy as np
 
+    from jaxplan.training.outcome import divergence_report, solved_report
+
     ev, m = result.evaluation, result.metrics
-    steps = config.learning_starts + config.num_rows * config.log_every
+    steps = int(np.asarray(m.env_steps)[0, -1])
     head = f"{config.algorithm} on {_map_label(config)} ({seeds} seeds, {steps} env steps"
     head += f", {elapsed:.1f} s)" if elapsed is not None else ")"
-    v_start = np.asarray(m.q_start[:, -1]) - np.asarray(m.bias_start[:, -1])
     lines = [
         head,
         f"  greedy path from the start   success {_count(ev.success)}, optimal {_count(ev.optimal)}",
@@ -177,14 +193,28 @@ def train_summary(config, result, seeds: int, out: str | None = None, elapsed: f
         f"                               optimal {_fmt(ev.optimal_all, 3)}",
         f"  final loss                   {_fmt(m.loss[:, -1])}",
         f"  bias max_a Q - V* at start   {_fmt(m.bias_start[:, -1], sign='+')}"
-        + ("" if config.random_maps else f"   (V*(start) = {float(v_start[0]):.4g})"),
+        + ("" if config.random_maps else f"   (V*(start) = {_v_star_start(result):.4g})"),
         f"  bias averaged over cells     {_fmt(m.bias_mean[:, -1], sign='+')}",
         f"  episode success (last row)   {_fmt(m.success_rate[:, -1], 3)}",
+        f"  solved                       {solved_report(m, stop.rows if stop else 3)}",
     ]
+    if stop is not None and steps < config.total_steps:
+        lines.append(f"  stopped early                every seed solved; the cap was {config.total_steps} env steps")
+    diverged = divergence_report(config, m)
+    if diverged is not None:
+        lines.append(f"  {diverged}")
     if out is not None:
         lines.append(f"  saved {out}/model.msgpack, config.json, metrics.csv, checkpoints/")
         lines.append(f"  next: {PROG} evaluate {out}")
     return "\n".join(lines)
+
+
+def _v_star_start(result) -> float:
+    """V*(start) of the first seed's map, from the oracle (finite even when training diverged)."""
+    import numpy as np
+
+    start = np.asarray(result.state.env_params.start)[0]
+    return float(np.asarray(result.state.v_star)[0, start[0], start[1]])
 
 
 # --------------------------------------------------------------------------- evaluate
@@ -441,6 +471,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--resume", action="store_true", help="continue from the newest good checkpoint in OUT")
     p.add_argument("--logdir", help="also write TensorBoard event files (and metrics.csv) here")
+    p.add_argument(
+        "--stop-when-solved",
+        type=_positive_int,
+        metavar="K",
+        help="stop once every seed's greedy path from the start was BFS-optimal for K rows running"
+        " (total_steps stays the cap)",
+    )
+    p.add_argument(
+        "--stop-every-cell", action="store_true", help="with --stop-when-solved: also optimal from every free cell"
+    )
     p.add_argument(
         "--devices", type=_positive_int, help="CPU devices to shard the seeds over (default $JAXPLAN_CPU_DEVICES or 1)"
     )

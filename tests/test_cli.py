@@ -219,3 +219,36 @@ def test_compare_help_is_its_own(capsys):
     """``jaxplan compare --help`` describes the command; ``-- --help`` reaches compare's own parser."""
     assert cli.main(["compare", "--", "--help"]) == 0
     assert "--quick" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- divergence, resume, stop
+
+
+def test_train_names_diverged_seeds_with_a_fix_and_exits_1_when_all_diverged(tmp_path, capsys):
+    import warnings
+
+    args = ["train", *TINY, "lr=1e4", "optimizer=sgd", "max_grad_norm=0", "--seeds", "2", "--out", tmp_path / "d"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "Mean of empty slice" or other numpy warning
+        code = cli.main(list(map(str, args)))
+    out, err = capsys.readouterr()
+    assert code == 1, err
+    assert "diverged: 2/2 seeds (non-finite loss or Q): seed 0 at row 0 (400 env steps)" in out
+    assert "fix: lower lr (now 10000" in out and "clip gradients" in out
+    v_star = float(out.split("V*(start) = ")[1].split(")")[0])
+    assert v_star == pytest.approx(0.9**3)  # the oracle's value: four moves on tutorial-4x4, reward 1 at the goal
+    assert err.strip().splitlines()[-1] == "jaxplan: error: every seed diverged (see above)"
+
+
+def test_resume_into_a_folder_without_a_checkpoint_is_refused_before_compiling(tmp_path, capsys):
+    missing = tmp_path / "runs" / "typo"
+    assert cli.main(["train", "--resume", "--out", str(missing), *TINY]) == 2
+    assert_one_line_error(capsys.readouterr().err, f"out: {missing} does not exist", 2)
+    assert not missing.exists() and not missing.parent.exists()
+
+
+def test_stop_when_solved_flags(tmp_path, capsys):
+    assert cli.main(["train", *TINY, "--stop-every-cell", "--out", str(tmp_path / "x")]) == 2
+    assert_one_line_error(capsys.readouterr().err, "--stop-every-cell: needs --stop-when-solved", 2)
+    assert cli.main(["train", *TINY, "--stop-when-solved", "0"]) == 2
+    assert "--stop-when-solved" in capsys.readouterr().err

@@ -12,7 +12,8 @@ for ``--seeds`` seeds. The axes:
 
 - ``--algorithms`` (default ``dqn,double,dueling,double_dueling,tabular``);
 - ``--maps`` (default ``paper-5x5,tutorial-4x4,maze-10x10,rooms-16x16,random-8x8``): preset
-  names, a path to an ASCII map file, or ``random-HxW`` (optionally
+  names, a path to an ASCII map file, the map suite (``suite``: every map of
+  ``jaxplan.env.suite``; ``suite-HxW``: its maps of one size; ``suite-HxW-i``: one), or ``random-HxW`` (optionally
   ``random-HxW:walls=0.2:hazards=0.1``, the defaults of ``random_params``): one *different*
   random reachable map per seed, made with ``jax.vmap(random_params)`` from keys split off
   ``--map-seed`` (default ``--seed``) and passed as batched ``env_params``; a seed keeps its
@@ -55,11 +56,16 @@ Output in ``--out`` (default ``results/sweep``):
   ``optimal``, ``length``, ``length_ratio``, ``success_all``, ``optimal_all``,
   ``hazard_all``), the last metrics row's ``bias_mean``, ``bias_start`` and ``loss``,
   ``steps_to_optimal`` (env steps at the first metrics row whose greedy path was optimal;
-  empty if never), ``wall_s`` (the cell's share of its call's run time) and ``compile_s``
-  (the compile time charged to that call, 0 when the program was reused).
+  empty if never), ``diverged_row`` (the first metrics row with a non-finite loss or Q; empty
+  if none: such seeds are also named on stderr with a fix), ``total_steps`` (the cell's
+  budget), ``wall_s`` (the cell's share of its call's run time) and ``compile_s`` (the
+  compile time charged to that call, 0 when the program was reused).
 - ``aggregate.csv`` and ``aggregate.md``: per cell, the mean and a 95% percentile-bootstrap
   interval over seeds of each metric (``length_ratio`` and ``steps_to_optimal`` over the seeds
   where they are defined: successful ones, and ones that reached an optimal path).
+- ``by_shape.md``: every (map, seed) run of one map shape pooled, per algorithm, preset and
+  grid value: optimal rate with its interval, optimal rate from every free cell, budget, steps
+  to optimal, diverged runs, wall time (the map suite's table, ``make suite``).
 - ``final_rates.png`` (success and optimal-path rates per algorithm per map, with the
   intervals as error bars) and ``curves.png`` (the greedy optimal-path rate over training).
 - ``sweep.json``: the resolved spec, every cell's hash and status, versions, device, commit.
@@ -116,8 +122,10 @@ from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.loop import seed_keys
+from jaxplan.training.outcome import NEVER, diverged_rows, divergence_hint
 from jaxplan.training.programs import program
 from jaxplan.training.runtime import compile_events
+from jaxplan.training.state import Metrics
 
 SCHEMA = 1  # version of the cell-file format (part of every cell hash)
 # =========================================================================== maps and cells
@@ -357,6 +365,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
         sl = slice(j * n, (j + 1) * n)
         ev = {f: np.asarray(getattr(evaluation, f))[sl] for f in EVAL_FIELDS}
         met = {f: np.asarray(getattr(metrics, f))[sl] for f in metrics._fields}
+        diverged = diverged_rows(Metrics(**met))
         rows = []
         for i in range(n):
             hit = np.flatnonzero(met["greedy_optimal"][i])
@@ -369,6 +378,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
                     **{f: _f32(ev[f][i]) for f in ("length_ratio", "success_all", "optimal_all", "hazard_all")},
                     **{f: _f32(met[f][i, -1]) for f in FINAL_FIELDS},
                     "steps_to_optimal": int(met["env_steps"][i, hit[0]]) if hit.size else None,
+                    "diverged_row": None if diverged[i] == NEVER else int(diverged[i]),
                 }
             )
         curves = {"env_steps": met["env_steps"][0].tolist()}
@@ -436,6 +446,18 @@ class SweepReport:
     wall_s: float
 
 
+def _divergence(cell: Cell, data: dict) -> str | None:
+    """A line naming the cell's diverged seeds, their rows and a fix; ``None`` if none diverged."""
+    bad = [(r["seed"], r["diverged_row"]) for r in data["rows"] if r.get("diverged_row") is not None]
+    if not bad:
+        return None
+    where = ", ".join(f"seed {s} at row {row}" for s, row in bad[:6]) + (", ..." if len(bad) > 6 else "")
+    return (
+        f"{cell.label}: {len(bad)}/{len(data['rows'])} seeds diverged (non-finite loss or Q): {where};"
+        f" fix: {divergence_hint(cell.config)}"
+    )
+
+
 def _groups(cells: list[Cell]) -> dict[tuple, list[Cell]]:
     groups: dict[tuple, list[Cell]] = {}
     for c in cells:
@@ -492,6 +514,9 @@ def run(spec: SweepSpec, stream=None) -> SweepReport:
                         trained.append(cell.hash)
                         optimal = sum(r["optimal"] for r in data["rows"]) / len(data["rows"])
                         notes.append(f"optimal {optimal:.2f}")
+                        warning = _divergence(cell, data)
+                        if warning:
+                            progress.say(warning)
                         _cell_written(cell)
                     timing = data["timing"]
                     progress.finish(

@@ -12,6 +12,7 @@ from typing import Any
 
 from jaxplan.config import ALGORITHMS, ALIASES, Config, coerce, field_names, read_table
 from jaxplan.env import constants as C
+from jaxplan.env import suite
 from jaxplan.env.maps import PRESETS as MAP_PRESETS
 from jaxplan.env.maps import check_map
 from jaxplan.errors import UsageError, one_line
@@ -45,6 +46,7 @@ SPEC_KEYS = (
 )
 _AXIS_KEYS = {"algorithm": "--algorithms", "map": "--maps"}
 _RANDOM_RE = re.compile(r"^random-(\d+)x(\d+)((?::[a-z_]+=[^:]*)*)$")
+_SUITE_RE = re.compile(r"^suite(?:-(\d+)x(\d+))?$")
 
 
 class SweepError(UsageError):
@@ -214,6 +216,7 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
         value = pick(name)
         if value is not None:
             setattr(spec, name, names(value, flag, aliases=ALIASES if name == "algorithms" else None))
+    spec.maps = expand_maps(spec.maps)
     for name, minimum in (("seeds", 1), ("seed", 0), ("map_seed", 0), ("steps", 1), ("cells_per_call", 0)):
         value = pick(name)
         if value is not None:
@@ -308,8 +311,31 @@ def open_grid(h: int, w: int) -> str:
     return "\n".join("".join(r) for r in rows)
 
 
+def expand_maps(maps: tuple[str, ...]) -> tuple[str, ...]:
+    """``suite`` as every map of the map suite (``jaxplan.env.suite``), ``suite-HxW`` as its maps
+    of that size (``suite-HxW-0`` ...); other names as they are."""
+    out: list[str] = []
+    for name in maps:
+        m = _SUITE_RE.match(name)
+        if m is None:
+            out.append(name)
+            continue
+        if m.group(1) is not None and (m.group(1) != m.group(2) or int(m.group(1)) not in suite.SIZES):
+            sizes = ", ".join(f"suite-{n}x{n}" for n in suite.SIZES)
+            raise SweepError(f"map: {name!r}; rule: suite or one of {sizes}")
+        sizes_wanted = suite.SIZES if m.group(1) is None else (int(m.group(1)),)
+        out.extend(suite.named_maps(sizes_wanted))
+    if len(set(out)) != len(out):
+        raise SweepError("--maps: a map is listed twice (once inside a suite group)")
+    return tuple(out)
+
+
 def parse_map(name: str) -> MapSpec:
     """A maps-axis entry as a ``MapSpec`` (``SweepError`` if unknown or invalid)."""
+    if name.startswith("suite-"):
+        layout = _suite_layout(name)
+        grid_map, _ = check_map(layout)
+        return MapSpec(name, "file", grid_map.to_ascii(), grid_map.shape)
     m = _RANDOM_RE.match(name)
     if m:
         h, w = int(m.group(1)), int(m.group(2))
@@ -342,3 +368,15 @@ def parse_map(name: str) -> MapSpec:
         f"map: {name!r} is unknown; rule: one of {', '.join(MAP_PRESETS)}, random-HxW or a map file; fix: e.g."
         " random-8x8"
     )
+
+
+def _suite_layout(name: str) -> str:
+    """The ASCII layout of suite map ``suite-HxW-i``."""
+    m = re.match(r"^suite-(\d+)x\1-(\d+)$", name)
+    size = int(m.group(1)) if m else None
+    if m is None or size not in suite.SIZES:
+        raise SweepError(f"map: {name!r} is unknown; rule: suite-NxN-i with N in {suite.SIZES}, e.g. suite-8x8-0")
+    maps = suite.named_maps((size,))
+    if name not in maps:
+        raise SweepError(f"map: {name!r} is unknown; rule: suite-{size}x{size}-0 .. -{len(maps) - 1}")
+    return maps[name]

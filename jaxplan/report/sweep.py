@@ -1,6 +1,7 @@
 """The tables and plots of ``make sweep`` (``jaxplan.experiments.sweep``): ``runs.csv`` (one row
 per cell and seed), ``aggregate.csv`` / ``aggregate.md`` (mean and 95% bootstrap interval over
-seeds per cell) and ``final_rates.png`` / ``curves.png``. Cells are anything with ``hash``,
+seeds per cell), ``by_shape.md`` (the same pooled over the maps of each shape, e.g. the map
+suite's sizes) and ``final_rates.png`` / ``curves.png``. Cells are anything with ``hash``,
 ``label``, ``axes()``, ``algorithm`` and ``map.label``; results are the cells' files."""
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ BOOTSTRAP_SAMPLES = 2000
 # Per-seed columns of runs.csv after the axes and ``seed``, and the aggregated ones.
 EVAL_FIELDS = ("success", "optimal", "length", "length_ratio", "success_all", "optimal_all", "hazard_all")
 FINAL_FIELDS = ("bias_mean", "bias_start", "loss")
-RUN_FIELDS = (*EVAL_FIELDS, *FINAL_FIELDS, "steps_to_optimal", "wall_s", "compile_s")
+RUN_FIELDS = (*EVAL_FIELDS, *FINAL_FIELDS, "steps_to_optimal", "diverged_row", "total_steps", "wall_s", "compile_s")
 AGG_FIELDS = (
     "success",
     "optimal",
@@ -129,12 +130,47 @@ def run_rows(cells: list, results: dict[str, dict]) -> list[dict]:
                 {
                     **cell.axes(),
                     **r,
+                    "total_steps": cell.config.total_steps,
                     "wall_s": data["timing"]["wall_s"],
                     "compile_s": data["timing"]["compile_s"],
                     "cell": cell.hash,
                 }
             )
     return rows
+
+
+def shape_table(cells: list, results: dict[str, dict], axis_names: list[str]) -> str:
+    """Markdown: per map shape and the other axes, every (map, seed) run pooled: the optimal
+    rate from the start (95% bootstrap interval over runs), the mean optimal rate from every
+    free cell, success, env-step budget, median steps to the first optimal greedy path,
+    diverged runs and wall time (training, compiles excluded)."""
+    groups: dict[tuple, list] = {}
+    for cell in cells:
+        if cell.hash in results:
+            axes = cell.axes()
+            key = (f"{cell.map.shape[0]}x{cell.map.shape[1]}", *(axes[a] for a in axis_names if a != "map"))
+            groups.setdefault(key, []).append(cell)
+    others = [a for a in axis_names if a != "map"]
+    head = ["shape", *others, "maps", "runs", "optimal", "optimal_all", "success", "budget", "steps_to_optimal"]
+    head += ["diverged", "wall_s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key, group in sorted(groups.items(), key=lambda kv: (int(kv[0][0].split("x")[0]), kv[0][1:])):
+        rows = [r for c in group for r in results[c.hash]["rows"]]
+        optimal = bootstrap_ci([float(r["optimal"]) for r in rows])
+        steps = [r["steps_to_optimal"] for r in rows if r.get("steps_to_optimal") is not None]
+        budgets = sorted({c.config.total_steps for c in group})
+        budget = str(budgets[0]) if len(budgets) == 1 else f"{budgets[0]}-{budgets[-1]}"
+        diverged = sum(r.get("diverged_row") is not None for r in rows)
+        cols = [*map(str, key), str(len(group)), str(len(rows))]
+        cols.append(f"{optimal[0]:.3f} [{optimal[1]:.3f}, {optimal[2]:.3f}]")
+        cols.append(f"{np.mean([r['optimal_all'] for r in rows]):.3f}")
+        cols.append(f"{np.mean([float(r['success']) for r in rows]):.3f}")
+        cols.append(budget)
+        cols.append(f"{np.median(steps):.0f} (n={len(steps)})" if steps else "–")
+        cols.append(str(diverged))
+        cols.append(f"{sum(results[c.hash]['timing']['wall_s'] for c in group):.1f}")
+        lines.append("| " + " | ".join(cols) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _variant(row_or_cell_axes: dict, axis_names: list[str]) -> str:
@@ -254,7 +290,16 @@ def write_tables(
         " `steps_to_optimal` over seeds that reached an optimal greedy path (n shown when fewer).\n\n"
     )
     atomic_write(out / "aggregate.md", header + markdown_table(table, axis_names))
-    paths += [out / "aggregate.csv", out / "aggregate.md"]
+    by_shape = (
+        f"# Sweep by map shape: {done}/{len(cells)} cells x {seeds} seeds\n\n"
+        "Every (map, seed) run of a shape pooled. `optimal`: greedy path from the start BFS-optimal"
+        " (mean [95% bootstrap interval] over runs); `optimal_all`: mean fraction of free cells walked"
+        " optimally; `budget`: total_steps (env steps); `steps_to_optimal`: median env steps to the"
+        " first optimal greedy path (over the runs that reached one); `wall_s`: training time"
+        " (compiles excluded).\n\n"
+    )
+    atomic_write(out / "by_shape.md", by_shape + shape_table(cells, results, axis_names))
+    paths += [out / "aggregate.csv", out / "aggregate.md", out / "by_shape.md"]
     if plots and table:
         paths += write_plots(out, cells, results, table, axis_names)
     return paths

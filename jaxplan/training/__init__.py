@@ -20,6 +20,7 @@ from jaxplan.training.loop import (
     seed_keys,
     train_one,
 )
+from jaxplan.training.outcome import SolvedStop, diverged_rows, solved_rows
 from jaxplan.training.programs import program
 from jaxplan.training.state import CycleNoise, Metrics, StepInfo, TrainResult, TrainState
 
@@ -29,12 +30,14 @@ __all__ = [
     "CycleNoise",
     "Metrics",
     "ProgressLogger",
+    "SolvedStop",
     "StepInfo",
     "TensorBoardLogger",
     "TrainResult",
     "TrainState",
     "act",
     "batch_inputs",
+    "diverged_rows",
     "evaluate",
     "evaluate_maps",
     "evaluate_on_maps",
@@ -49,6 +52,7 @@ __all__ = [
     "row_noise",
     "run",
     "seed_keys",
+    "solved_rows",
     "train",
     "train_one",
 ]

@@ -361,11 +361,18 @@ def _warn_versions(saved: dict, name: str) -> None:
 
 def prepare_out_dir(out_dir: str | os.PathLike, spec: dict, resume: bool) -> None:
     """Create the run folder, drop leftovers of a writer killed mid-write, and refuse
-    (``CheckpointError``) a resume of another run or a fresh run into a used folder. Reads JSON
-    only: the driver calls it before compiling anything."""
+    (``CheckpointError``) a resume of a folder without checkpoints (nothing is created), a resume
+    of another run, or a fresh run into a used folder. Reads JSON only: the driver calls it
+    before compiling anything."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / CHECKPOINT_DIR
+    if resume and not checkpoint_paths(ckpt_dir):  # a mistyped folder must not start a new run
+        what = "does not exist" if not out.exists() else "holds no checkpoint"
+        raise CheckpointError(
+            f"out: {out} {what}; rule: resume continues a run folder that holds checkpoints/ckpt_*; fix:"
+            " check the folder's name, or drop --resume (resume=False) to start a new run there"
+        )
+    out.mkdir(parents=True, exist_ok=True)
     for stale in [*out.iterdir(), *(ckpt_dir.iterdir() if ckpt_dir.is_dir() else [])]:
         if is_temporary(stale):
             with contextlib.suppress(OSError):

@@ -10,9 +10,15 @@ the seed axis to a multiple of the devices and shards it over them (``jax.shard_
 - ``init``, then ``run`` in chunks of ``chunk_rows`` metrics rows, then ``evaluate`` (three
   programs, plus one for a shorter last chunk), with a checkpoint and every logger after each
   chunk. A resumed run equals an uninterrupted one bitwise (the same programs). Chunked and
-  one-shot runs are the same scan bodies: on fixed maps they agree bitwise (measured, pinned in
-  ``tests/test_pinned.py``); with the value iteration network on random maps XLA fuses the
-  separate programs differently and the floats differ in their last bits.
+  one-shot runs are the same scan bodies. For the paper preset (its small layers unrolled into
+  multiply-adds) they agree bitwise (measured, pinned in ``tests/test_pinned.py``); for wider
+  networks (the default 64x64 MLP, the value iteration network) XLA fuses the whole-run
+  program differently from the separate ones and the floats differ in their last bits, while
+  runs of separate programs agree with each other whatever the chunk size (measured in
+  ``tests/test_outcome.py``: row by row, in chunks of 4, resumed).
+
+With a stop rule (``outcome.SolvedStop``) the rows run one at a time and the run ends at the
+first row where every seed is solved; the rule only reads the rows, it never changes them.
 
 Compiled programs live in the one bounded cache (``programs.program``), keyed by the config's
 static key, the program's kind and the devices: configs that differ only in traced fields share them.
@@ -34,8 +40,9 @@ import numpy as np
 from jaxplan import planning
 from jaxplan.config import Config, HyperParams
 from jaxplan.training import checkpoint as ckpt
-from jaxplan.training import loop
+from jaxplan.training import loop, outcome
 from jaxplan.training.loggers import Chunk, CSVLogger, Logger
+from jaxplan.training.outcome import SolvedStop
 from jaxplan.training.programs import program
 from jaxplan.training.state import Metrics, TrainResult
 
@@ -134,6 +141,16 @@ def _concat_metrics(parts: list[Metrics]) -> Metrics:
     return Metrics(*(np.concatenate(fields, axis=1) for fields in zip(*parts, strict=True)))
 
 
+def _solved(config: Config, devices: Sequence, stop: SolvedStop, state, history: Metrics, seeds: int) -> bool:
+    """Whether ``stop`` holds at the last row of ``history`` (``state`` is the carry after it)."""
+    if not (outcome.streaks(outcome.solved_flags(history))[:, -1] >= stop.rows).all():
+        return False
+    if not stop.every_cell:
+        return True
+    evaluation, _ = loop_program(config, "evaluate", devices)(state)
+    return bool((np.asarray(evaluation.optimal_all)[:seeds] >= 1.0).all())
+
+
 def train(
     config: Config,
     seeds: int = 1,
@@ -148,6 +165,7 @@ def train(
     resume: bool = False,
     keep: int = ckpt.KEEP,
     loggers: Sequence[Logger] = (),
+    stop: SolvedStop | None = None,
 ) -> TrainResult:
     """Train ``seeds`` independent runs of ``config``; a ``TrainResult`` with a leading seed axis.
 
@@ -165,10 +183,15 @@ def train(
       out_dir: a run folder: a checkpoint after every chunk (the newest ``keep`` kept), the
         final model (``model.msgpack``), ``config.json`` and ``metrics.csv``.
       resume: continue from the newest checkpoint in ``out_dir`` that verifies (bitwise
-        identical to an uninterrupted run), or start afresh when there is none; a run that
-        differs is refused (``CheckpointError``). Without it, an ``out_dir`` that holds a run
-        is refused.
+        identical to an uninterrupted run; when every checkpoint is damaged, start afresh with
+        a warning). A folder without checkpoints, or of a run that differs, is refused
+        (``CheckpointError``). Without it, an ``out_dir`` that holds a run is refused.
       loggers: called with a ``Chunk`` after every chunk (``jaxplan.training.loggers``).
+      stop: end the run at the first metrics row where every seed is solved
+        (``outcome.SolvedStop``); ``total_steps`` stays the cap. Rows then run one compiled
+        row at a time (checkpoints and loggers still every ``chunk_rows``), and the result has
+        the rows up to the stop, bitwise those of an unstopped run of one-row chunks.
+        ``outcome.solved_rows`` says when each seed got there.
     """
     seeds = _positive_int("seeds", seeds)
     devices = resolve_devices(devices)
@@ -178,6 +201,8 @@ def train(
         raise ValueError(f"keys: shape {jnp.shape(keys)}; rule: one typed key per seed, shape ({seeds},)")
     if chunk_rows is not None:
         chunk_rows = min(_positive_int("chunk_rows", chunk_rows), config.num_rows)
+    if stop is not None and not isinstance(stop, SolvedStop):
+        raise ValueError(f"stop: {stop!r}; rule: a jaxplan.training.outcome.SolvedStop or None")
     out = Path(out_dir) if out_dir is not None else None
     spec = ckpt.run_spec(config, seeds, seed, hparams, env_params)
     if out is not None:
@@ -189,7 +214,7 @@ def train(
     inputs = pad_lanes((keys, hp, ep), padded)
     if len(devices) == 1 and devices[0] != jax.local_devices()[0]:  # the program runs where its inputs are
         inputs = jax.device_put(inputs, devices[0])
-    if chunk_rows is None and out is None and not loggers:  # nothing between rows: one program
+    if chunk_rows is None and out is None and not loggers and stop is None:  # nothing between rows: one program
         return trim_lanes(loop_program(config, "train", devices)(*inputs), seeds, devices)
 
     chunk_rows = chunk_rows or default_chunk_rows(config.num_rows)
@@ -208,12 +233,22 @@ def train(
         ckpt.write_run_info(out, spec, key_impl)
         loggers = [CSVLogger(out / ckpt.METRICS_FILE), *loggers]
     resumed_from, t0 = rows_done, time.perf_counter()
+    stopped = stop is not None and parts and _solved(config, devices, stop, state, parts[0], seeds)
     try:
-        while rows_done < config.num_rows:
+        while rows_done < config.num_rows and not stopped:
             t_chunk = time.perf_counter()
             rows = min(chunk_rows, config.num_rows - rows_done)
-            state, chunk = loop_program(config, "run", devices, rows)(state)
-            chunk = Metrics(*(np.asarray(x)[:seeds] for x in chunk))
+            if stop is None:
+                state, chunk = loop_program(config, "run", devices, rows)(state)
+                chunk = Metrics(*(np.asarray(x)[:seeds] for x in chunk))
+            else:  # row by row, to stop at the first row where every seed is solved
+                pieces: list[Metrics] = []
+                while len(pieces) < rows and not stopped:
+                    state, one = loop_program(config, "run", devices, 1)(state)
+                    pieces.append(Metrics(*(np.asarray(x)[:seeds] for x in one)))
+                    stopped = _solved(config, devices, stop, state, _concat_metrics([*parts, *pieces]), seeds)
+                chunk = _concat_metrics(pieces)
+                rows = len(pieces)
             parts.append(chunk)
             history = _concat_metrics(parts)
             path = None

@@ -1,0 +1,54 @@
+"""The map suite (``jaxplan.env.suite``): its files are what the seeded generator gives, every
+map qualifies, and sweeps take the suite by name."""
+
+import numpy as np
+import pytest
+
+from jaxplan.env import constants as C
+from jaxplan.env import suite
+from jaxplan.env.bfs import bfs_distances_host
+from jaxplan.experiments.sweep_spec import SweepError, expand_maps, parse_args, parse_map
+
+
+@pytest.mark.parametrize("size", [pytest.param(s, marks=pytest.mark.slow) if s > 5 else s for s in suite.SIZES])
+def test_suite_files_are_the_seeded_generators_maps(size):
+    saved, fresh = suite.load(size), suite.generate(size)
+    assert saved.ascii() == fresh.ascii()
+
+
+@pytest.mark.parametrize("size", suite.SIZES)
+def test_every_suite_map_has_walls_hazards_and_a_long_enough_reachable_path(size):
+    maps = suite.load(size)
+    assert len(maps) == suite.MAPS_PER_SIZE and maps.shape == (size, size)
+    assert len(set(maps.map_keys())) == len(maps), "no map twice"
+    for i in range(len(maps)):
+        cells = maps.cells[i]
+        assert (cells == C.WALL).any() and (cells == C.HAZARD).any()
+        d = bfs_distances_host(cells, tuple(maps.goal[i]))[tuple(maps.start[i])]
+        assert d == maps.bfs[i] >= suite.min_path(size)
+
+
+def test_sweeps_take_the_suite_by_name():
+    names = expand_maps(("suite-8x8", "paper-5x5"))
+    assert names == (*(f"suite-8x8-{i}" for i in range(8)), "paper-5x5")
+    assert len(expand_maps(("suite",))) == len(suite.SIZES) * suite.MAPS_PER_SIZE
+    spec = parse_map("suite-10x10-3")
+    assert spec.shape == (10, 10) and spec.ascii == suite.load(10).ascii()[3]
+    assert parse_args(["--maps", "suite-5x5", "--seeds", "2"]).maps == tuple(f"suite-5x5-{i}" for i in range(8))
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [("suite-9x9", "rule: suite or one of suite-5x5"), ("suite-8x8-8", "suite-8x8-0 .. -7"), ("suite-7x7-0", "N in")],
+)
+def test_unknown_suite_names_are_refused(name, message):
+    with pytest.raises(SweepError, match=message):
+        parse_map(name) if name.count("-") == 2 else expand_maps((name,))
+
+
+def test_suite_spec_file_names_the_suite_and_every_preset_map():
+    spec = parse_args(["--spec", str(suite.FOLDER.parents[2] / "experiments" / "suite.toml")])
+    assert set(spec.maps) >= set(expand_maps(("suite",)))
+    assert {"paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16"} <= set(spec.maps)
+    assert spec.presets == ("default",) and spec.seeds == 16 and not spec.overrides
+    assert np.all([a in spec.algorithms for a in ("dqn", "double", "dueling", "double_dueling")])
