@@ -381,12 +381,62 @@ _TABULAR = dict(
     log_every=1_000,
 )
 
-# The default preset on maps with more than LARGE_MAP_CELLS free cells (maze-10x10,
-# rooms-16x16): shortest paths of 20-30 moves need a longer budget and time limit, and a
-# discount of 0.95 keeps far-away values distinguishable (measured on maze-10x10, 8 seeds of
-# DQN at 100k steps: 8/8 optimal at 0.95, 7/8 at 0.9, 2/8 at 0.99).
-LARGE_MAP_CELLS = 30
-_DEFAULT_LARGE = dict(total_steps=100_000, eps_decay_steps=50_000, max_steps=400, discount=0.95, log_every=3_000)
+# The default preset's budget follows the map (``map_budget``), unless the user sets a field.
+# Measured on the map suite (jaxplan.env.suite; its 8 maps per size x 4 seeds (2 on 12x12) at a
+# generous cap, epsilon over 40% of it, the discount and time limit below): the env steps at
+# which the greedy path from the start had been BFS-optimal for 3 metrics rows running, divided
+# by L**2 for the start's BFS length L (moves):
+#
+#   size    L      DQN median / worst     Double+Dueling median / worst   (x L**2 env steps)
+#   5x5     4-7    160 / 312              180 / 312
+#   8x8     7-17   136 / 262              136 / 306 (3 of 32 runs never)
+#   10x10   9-14   160 / 272              160 / 272
+#   12x12   11-23  147 / 243 (1 of 16 never)
+#
+# so the budget is BUDGET_PER_MOVE2 * L**2 env steps (above every worst case), rounded up to a
+# tier 25k * 2**k (maps of one shape and tier share one compiled program); epsilon anneals over
+# EPS_DECAY_FRACTION of it. The discount maximises the value gap
+# between the best move and a detour at the farthest free cell, L_far moves from the goal:
+# gamma**(L_far - 1) * (1 - gamma**2) is largest at gamma = sqrt((L_far - 1) / (L_far + 1))
+# (0.95 for maze-10x10, where 8 seeds of DQN measured 8/8 optimal at 0.95, 7/8 at 0.9 and 2/8
+# at 0.99), kept in [0.9, 0.99]. Episodes may last 2 moves per free cell (at least 100).
+# paper-5x5 and tutorial-4x4 get exactly the old fixed budget (25k, gamma 0.9, eps over 10k).
+BUDGET_PER_MOVE2 = 400  # env steps per squared BFS move from the start
+MIN_BUDGET = 25_000  # env steps
+EPS_DECAY_FRACTION = 0.4  # of total_steps
+ROWS_PER_BUDGET = 25  # metrics rows of a budget (log_every = tier / 25: 1000 env steps at 25k)
+BUDGET_FIELDS = ("total_steps", "eps_decay_steps", "discount", "max_steps", "log_every")
+
+
+def map_budget(map_name: Any, learning_starts: int = 1_000) -> dict[str, Any]:
+    """The default preset's ``BUDGET_FIELDS`` for a map (preset name, ASCII or ``GridMap``): see
+    the table above. ``{}`` for random maps or an invalid map (validation reports it later)."""
+    from jaxplan.env import check_map
+    from jaxplan.env.bfs import bfs_distances_host
+    from jaxplan.env.constants import EMPTY
+
+    if isinstance(map_name, str) and random_map_shape(map_name) is not None:
+        return {}
+    grid_map, problems = check_map(map_name)
+    if problems or grid_map is None:
+        return {}
+    dist = bfs_distances_host(grid_map.cells, grid_map.goal)
+    free = (grid_map.cells == EMPTY) & (dist >= 0)
+    moves = int(dist[grid_map.start])
+    farthest = max(int(dist[free].max()) if free.any() else moves, moves, 1)
+    steps = MIN_BUDGET
+    while steps < BUDGET_PER_MOVE2 * moves**2:
+        steps *= 2
+    log_every = steps // ROWS_PER_BUDGET
+    gamma = math.sqrt((farthest - 1) / (farthest + 1))
+    return dict(
+        total_steps=fit_total_steps(steps, learning_starts, log_every),
+        eps_decay_steps=int(EPS_DECAY_FRACTION * steps),
+        discount=round(min(0.99, max(0.9, gamma)), 3),
+        max_steps=max(100, 2 * int((grid_map.cells == EMPTY).sum())),
+        log_every=log_every,
+    )
+
 
 PRESETS = {"paper": _PAPER, "default": _DEFAULT}
 
@@ -394,8 +444,9 @@ PRESETS = {"paper": _PAPER, "default": _DEFAULT}
 def preset(algorithm: str = "double_dueling", name: str = "default", **overrides: Any) -> Config:
     """The ``name`` preset (``"paper"`` or ``"default"``) for ``algorithm``, with overrides.
 
-    ``"default"`` on a map with more than ``LARGE_MAP_CELLS`` free cells takes the longer
-    budget of ``_DEFAULT_LARGE`` (fields given in ``overrides`` still win).
+    ``"default"`` takes its budget from the map (``map_budget``: total steps, epsilon schedule,
+    discount, time limit, row length); fields given in ``overrides`` still win, and with a
+    ``total_steps`` of the user's the epsilon schedule follows that (rows stay 1000 steps).
     ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
     ``"paper"`` it uses the paper's discount and epsilon).
     """
@@ -409,24 +460,17 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
             base.update(eps_start=0.1, eps_end=0.1, eps_decay_steps=1, total_steps=20_001, log_every=200)
     else:
         base = dict(PRESETS[name])
-    if name == "default" and _free_cells(overrides.get("map", Config.map)) > LARGE_MAP_CELLS:
-        base.update(_DEFAULT_LARGE)
-        # Keep the budget a whole number of rows after this preset's own prefill.
-        base["total_steps"] = fit_total_steps(base["total_steps"], base["learning_starts"], base["log_every"])
+    if name == "default":
+        budget = map_budget(overrides.get("map", Config.map), overrides.get("learning_starts", base["learning_starts"]))
+        if "total_steps" in overrides and budget:  # the user's budget: epsilon follows it, rows stay 1000 steps
+            budget = dict(budget, eps_decay_steps=int(EPS_DECAY_FRACTION * overrides["total_steps"]))
+            del budget["total_steps"], budget["log_every"]
+        base.update(budget)
     unknown = sorted(set(overrides) - set(field_names()))
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown config key; rule: one of {', '.join(field_names())}")
     base.update(overrides)
     return Config(algorithm=algorithm, **base)
-
-
-def _free_cells(map_name) -> int:
-    """Empty cells of a map (0 when the map is invalid: validation reports it later)."""
-    from jaxplan.env import check_map
-    from jaxplan.env.constants import EMPTY
-
-    grid_map, problems = check_map(map_name)
-    return 0 if problems or grid_map is None else int((grid_map.cells == EMPTY).sum())
 
 
 # --------------------------------------------------------------------------- fields from text and files

@@ -338,3 +338,56 @@ def test_fit_total_steps_keeps_whole_rows_after_the_prefill():
     assert fit_total_steps(5_050, 1_000, 200) == 5_000
     assert fit_total_steps(1_001, 1_000, 200) == 1_200  # at least one row
     assert fit_total_steps(25_000, 1_000, 1_000) == 25_000
+
+
+# --------------------------------------------------------------------------- the default preset's budget
+
+# A snake: 9 right, 2 down, 9 left, 2 down, 9 right = 31 moves from S to G; 31 free cells
+# (S included); the farthest free cell from G is S itself.
+SNAKE = "S.........\n#########.\n..........\n.#########\n.........G"
+
+
+def test_budget_rule_on_hand_made_maps():
+    from jaxplan.config import map_budget
+
+    # 400 * 31**2 = 384,400 env steps -> the tier 25k * 2**4 = 400k, rows of 16k after 1k of prefill;
+    # gamma = sqrt(30 / 32) = 0.968; 2 * 31 free cells < 100: the time limit stays 100.
+    assert map_budget(SNAKE) == dict(
+        total_steps=401_000, eps_decay_steps=160_000, discount=0.968, max_steps=100, log_every=16_000
+    )
+    # a 7-move corridor: 400 * 49 < 25k -> the smallest tier; gamma sqrt(6/8) = 0.866 -> clamped to 0.9
+    assert map_budget("S......G") == dict(
+        total_steps=25_000, eps_decay_steps=10_000, discount=0.9, max_steps=100, log_every=1_000
+    )
+    # a wide open 16x16 room, G at (0, 2) two moves from S: the smallest tier, but the farthest
+    # cell (15, 15) is 15 + 13 = 28 moves away (gamma sqrt(27/29) = 0.965) and 255 free cells
+    # (all but G) give episodes of 2 * 255 = 510 steps
+    room = [["."] * 16 for _ in range(16)]
+    room[0][0], room[0][2] = "S", "G"
+    budget = map_budget("\n".join("".join(r) for r in room))
+    assert (budget["total_steps"], budget["discount"], budget["max_steps"]) == (25_000, 0.965, 510)
+    assert map_budget("random-8x8") == {} and map_budget("no such map") == {}
+
+
+def test_default_preset_takes_the_budget_from_the_map_and_user_fields_win():
+    snake = preset("dqn", "default", map=SNAKE)
+    assert (snake.total_steps, snake.log_every, snake.discount, snake.eps_decay_steps) == (
+        401_000,
+        16_000,
+        0.968,
+        160_000,
+    )
+    # the paper's and the tutorial's maps keep the preset's old fixed budget exactly
+    for name in ("paper-5x5", "tutorial-4x4"):
+        c = preset("double_dueling", "default", map=name)
+        assert (c.total_steps, c.log_every, c.discount, c.eps_decay_steps, c.max_steps) == (
+            25_000,
+            1_000,
+            0.9,
+            10_000,
+            100,
+        )
+    mine = preset("dqn", "default", map=SNAKE, total_steps=51_000, discount=0.99)
+    assert (mine.total_steps, mine.log_every, mine.eps_decay_steps, mine.discount) == (51_000, 1_000, 20_400, 0.99)
+    assert preset("dqn", "paper", map=SNAKE).total_steps == 20_200, "the paper preset is the paper's, on any map"
+    assert preset("tabular", "default", map=SNAKE).total_steps == 400_001  # its own prefill of 1 step

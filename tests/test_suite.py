@@ -52,3 +52,36 @@ def test_suite_spec_file_names_the_suite_and_every_preset_map():
     assert {"paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16"} <= set(spec.maps)
     assert spec.presets == ("default",) and spec.seeds == 16 and not spec.overrides
     assert np.all([a in spec.algorithms for a in ("dqn", "double", "dueling", "double_dueling")])
+
+
+# The suite's learning test: a small part of `make suite` (the 5x5 maps and the 8x8 maps whose
+# budget is at most 50k env steps, DQN and Double DQN in one program, 4 seeds), through the sweep
+# as the make target runs it, with nothing set but the map.
+SMALL_SUITE_SEEDS = 2
+MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 47/48 on 8x8
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("suite-learning")
+def test_default_preset_solves_small_suite_maps_with_nothing_set_but_the_map(tmp_path):
+    import csv
+
+    from jaxplan.config import map_budget
+    from jaxplan.experiments import sweep
+
+    eight = [name for name, text in suite.named_maps((8,)).items() if map_budget(text)["total_steps"] <= 50_000]
+    maps = ["suite-5x5", *eight]
+    argv = ["--maps", *maps, "--algorithms", "dqn,double", "--presets", "default", "--seeds", str(SMALL_SUITE_SEEDS)]
+    report = sweep.run(parse_args([*argv, "--out", str(tmp_path), "--no-plots"]))
+    assert report.remaining == 0
+    with open(tmp_path / "runs.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == (8 + len(eight)) * 2 * SMALL_SUITE_SEEDS
+    for size in ("5x5", "8x8"):
+        mine = [r for r in rows if r["map"].startswith(f"suite-{size}")]
+        rate = np.mean([r["optimal"] == "1" for r in mine])
+        print(f"suite {size}: {rate:.3f} of {len(mine)} runs optimal from the start")
+        assert rate >= MIN_OPTIMAL_FROM_START, (size, rate)
+        assert all(r["diverged_row"] == "" for r in mine)
+    table = (tmp_path / "by_shape.md").read_text()
+    assert "| 5x5 | dqn | default | 8 | 32 |" in table and "| 8x8 | double | default |" in table

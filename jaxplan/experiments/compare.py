@@ -69,6 +69,7 @@ from jaxplan.report.compare import (
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
+from jaxplan.training.outcome import divergence_report
 from jaxplan.training.runtime import compile_events, setup_jax
 
 PROG = "compare.py"
@@ -305,6 +306,7 @@ def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir
                 except BaseException as e:  # reported by the main thread
                     errors.append(e)
                     return
+                diverged = divergence_report(cfg, res.metrics)
                 del res
                 results[(name, alg)] = host
                 rec = {
@@ -329,6 +331,8 @@ def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir
                     f" {rec['compile_and_dispatch_s']:.1f} s ({rec['trainer_compiles']} trainer compile,"
                     f" {rec['cache_hits']} cache hit), run {rec['run_s']:.1f} s"
                 )
+                if diverged is not None:
+                    log(f"{call}: {diverged}")
 
     threads = [
         threading.Thread(target=worker, args=(d, share), daemon=True, name=f"compare-{d}")
