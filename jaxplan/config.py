@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxplan.budget import fit_total_steps as fit_total_steps  # re-exported: the config API
+from jaxplan.budget import map_budget
 from jaxplan.env import check_settings
 from jaxplan.env.gridworld import settings_problems
 from jaxplan.env.maps import format_problems
@@ -87,6 +89,7 @@ class Config:
     wall_density: float = 0.2  # random maps only: probability that a cell is a wall
     hazard_density: float = 0.1  # random maps only: probability that a cell is a hazard
     num_eval_maps: int = 64  # random maps only: held-out validation maps scored every row
+    exploring_starts: bool = False  # fixed maps: training episodes after the first start at a uniform free cell
 
     def __post_init__(self):
         for f in dataclasses.fields(self):  # numpy scalars become Python numbers (equal, hashable)
@@ -197,6 +200,10 @@ class Config:
             p.append(f"network: 'table' is only for algorithm='tabular' (got {self.algorithm!r})")
         if self.network in ("cnn", "vin") and self.obs_mode != "grid":
             p.append(f"network: {self.network!r} needs obs_mode='grid' (got {self.obs_mode!r})")
+        if not isinstance(self.exploring_starts, bool):
+            p.append(f"exploring_starts: {self.exploring_starts!r}; rule: true or false")
+        elif self.exploring_starts and self.random_maps:
+            p.append("exploring_starts: true on random maps; rule: fixed maps only (their starts vary already)")
         if self.random_maps:
             p.extend(distribution_problems(self.map, self.wall_density, self.hazard_density))
             p.extend(settings_problems(self.max_steps, self.obs_mode))
@@ -289,12 +296,6 @@ class Config:
         return d
 
 
-def fit_total_steps(steps: int, learning_starts: int, log_every: int) -> int:
-    """The ``total_steps`` nearest ``steps`` that a config allows: ``learning_starts`` plus a
-    positive whole number of ``log_every`` rows."""
-    return learning_starts + max(1, round((steps - learning_starts) / log_every)) * log_every
-
-
 def field_names() -> tuple[str, ...]:
     """Names of the config's fields."""
     return tuple(f.name for f in dataclasses.fields(Config))
@@ -332,7 +333,10 @@ _PAPER = dict(
 # What learns reliably here (measured): Adam at 3e-4, Huber, 64x64, epsilon annealed from
 # 1.0, the paper's discount, and one-hot cells instead of the two offset features (on
 # paper-5x5, 16 seeds of DQN: 16/16 optimal with one-hot vs 14-15/16 with offsets at 1e-3
-# and 3-12/16 at 3e-4).
+# and 3-12/16 at 3e-4). Exploring starts (every episode after the first starts at a uniform
+# free cell) make the greedy walk optimal from every free cell, not only from the start:
+# on the suite's 5x5 maps (8 maps x 4 seeds of DQN) the every-cell optimal rate went from
+# 0.87 to 1.00, on its 8x8 maps from 0.87 to 0.98, the rate from the start staying 0.97-1.00.
 _DEFAULT = dict(
     obs_mode="onehot",
     network="mlp",
@@ -354,6 +358,7 @@ _DEFAULT = dict(
     max_grad_norm=10.0,
     total_steps=25_000,
     log_every=1_000,
+    exploring_starts=True,
 )
 
 # Classic tabular Q-learning on one-hot cells, in the same loop: a one-slot buffer holding the
@@ -381,63 +386,6 @@ _TABULAR = dict(
     log_every=1_000,
 )
 
-# The default preset's budget follows the map (``map_budget``), unless the user sets a field.
-# Measured on the map suite (jaxplan.env.suite; its 8 maps per size x 4 seeds (2 on 12x12) at a
-# generous cap, epsilon over 40% of it, the discount and time limit below): the env steps at
-# which the greedy path from the start had been BFS-optimal for 3 metrics rows running, divided
-# by L**2 for the start's BFS length L (moves):
-#
-#   size    L      DQN median / worst     Double+Dueling median / worst   (x L**2 env steps)
-#   5x5     4-7    160 / 312              180 / 312
-#   8x8     7-17   136 / 262              136 / 306 (3 of 32 runs never)
-#   10x10   9-14   160 / 272              160 / 272
-#   12x12   11-23  147 / 243 (1 of 16 never)
-#
-# so the budget is BUDGET_PER_MOVE2 * L**2 env steps (above every worst case), rounded up to a
-# tier 25k * 2**k (maps of one shape and tier share one compiled program); epsilon anneals over
-# EPS_DECAY_FRACTION of it. The discount maximises the value gap
-# between the best move and a detour at the farthest free cell, L_far moves from the goal:
-# gamma**(L_far - 1) * (1 - gamma**2) is largest at gamma = sqrt((L_far - 1) / (L_far + 1))
-# (0.95 for maze-10x10, where 8 seeds of DQN measured 8/8 optimal at 0.95, 7/8 at 0.9 and 2/8
-# at 0.99), kept in [0.9, 0.99]. Episodes may last 2 moves per free cell (at least 100).
-# paper-5x5 and tutorial-4x4 get exactly the old fixed budget (25k, gamma 0.9, eps over 10k).
-BUDGET_PER_MOVE2 = 400  # env steps per squared BFS move from the start
-MIN_BUDGET = 25_000  # env steps
-EPS_DECAY_FRACTION = 0.4  # of total_steps
-ROWS_PER_BUDGET = 25  # metrics rows of a budget (log_every = tier / 25: 1000 env steps at 25k)
-BUDGET_FIELDS = ("total_steps", "eps_decay_steps", "discount", "max_steps", "log_every")
-
-
-def map_budget(map_name: Any, learning_starts: int = 1_000) -> dict[str, Any]:
-    """The default preset's ``BUDGET_FIELDS`` for a map (preset name, ASCII or ``GridMap``): see
-    the table above. ``{}`` for random maps or an invalid map (validation reports it later)."""
-    from jaxplan.env import check_map
-    from jaxplan.env.bfs import bfs_distances_host
-    from jaxplan.env.constants import EMPTY
-
-    if isinstance(map_name, str) and random_map_shape(map_name) is not None:
-        return {}
-    grid_map, problems = check_map(map_name)
-    if problems or grid_map is None:
-        return {}
-    dist = bfs_distances_host(grid_map.cells, grid_map.goal)
-    free = (grid_map.cells == EMPTY) & (dist >= 0)
-    moves = int(dist[grid_map.start])
-    farthest = max(int(dist[free].max()) if free.any() else moves, moves, 1)
-    steps = MIN_BUDGET
-    while steps < BUDGET_PER_MOVE2 * moves**2:
-        steps *= 2
-    log_every = steps // ROWS_PER_BUDGET
-    gamma = math.sqrt((farthest - 1) / (farthest + 1))
-    return dict(
-        total_steps=fit_total_steps(steps, learning_starts, log_every),
-        eps_decay_steps=int(EPS_DECAY_FRACTION * steps),
-        discount=round(min(0.99, max(0.9, gamma)), 3),
-        max_steps=max(100, 2 * int((grid_map.cells == EMPTY).sum())),
-        log_every=log_every,
-    )
-
-
 PRESETS = {"paper": _PAPER, "default": _DEFAULT}
 
 
@@ -446,7 +394,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
 
     ``"default"`` takes its budget from the map (``map_budget``: total steps, epsilon schedule,
     discount, time limit, row length); fields given in ``overrides`` still win, and with a
-    ``total_steps`` of the user's the epsilon schedule follows that (rows stay 1000 steps).
+    ``total_steps`` of the user's only the discount and the time limit come from the map.
     ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
     ``"paper"`` it uses the paper's discount and epsilon).
     """
@@ -460,11 +408,12 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
             base.update(eps_start=0.1, eps_end=0.1, eps_decay_steps=1, total_steps=20_001, log_every=200)
     else:
         base = dict(PRESETS[name])
+    if isinstance(overrides.get("map"), str) and random_map_shape(overrides["map"]) is not None:
+        base["exploring_starts"] = False  # random maps start anywhere already
     if name == "default":
         budget = map_budget(overrides.get("map", Config.map), overrides.get("learning_starts", base["learning_starts"]))
-        if "total_steps" in overrides and budget:  # the user's budget: epsilon follows it, rows stay 1000 steps
-            budget = dict(budget, eps_decay_steps=int(EPS_DECAY_FRACTION * overrides["total_steps"]))
-            del budget["total_steps"], budget["log_every"]
+        if "total_steps" in overrides:  # the user's budget: only the map's discount and time limit follow the map
+            budget = {k: v for k, v in budget.items() if k in ("discount", "max_steps")}
         base.update(budget)
     unknown = sorted(set(overrides) - set(field_names()))
     if unknown:

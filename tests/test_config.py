@@ -388,6 +388,7 @@ def test_default_preset_takes_the_budget_from_the_map_and_user_fields_win():
             100,
         )
     mine = preset("dqn", "default", map=SNAKE, total_steps=51_000, discount=0.99)
-    assert (mine.total_steps, mine.log_every, mine.eps_decay_steps, mine.discount) == (51_000, 1_000, 20_400, 0.99)
+    assert (mine.total_steps, mine.log_every, mine.eps_decay_steps, mine.discount) == (51_000, 1_000, 10_000, 0.99)
+    assert preset("dqn", "default", map=SNAKE, total_steps=51_000).discount == 0.968  # still the map's
     assert preset("dqn", "paper", map=SNAKE).total_steps == 20_200, "the paper preset is the paper's, on any map"
     assert preset("tabular", "default", map=SNAKE).total_steps == 400_001  # its own prefill of 1 step

@@ -1,7 +1,8 @@
 """Pinned digests of real outputs: a refactor must reproduce them bitwise.
 
 Recorded at a594b12 (before the edge was reshaped around one driver) with jax 0.10.2 on the
-2-core x86-64 CPU this project is built on: the parameters, metrics, evaluation and Q tables of
+2-core x86-64 CPU this project is built on (the comparison's default-preset part re-pinned since,
+see ``PINNED_COMPARE``): the parameters, metrics, evaluation and Q tables of
 ``jaxplan.train`` for three configs (the paper preset, the default preset with batched
 hyperparameters, a value iteration network on random maps), a ``jaxplan train`` run (its saved
 state and metrics, and its summary), and the numbers of ``compare.py --quick``'s results.json.
@@ -44,7 +45,8 @@ def result_digests(result) -> dict[str, str]:
 
 
 PAPER = TINY_PAPER
-DEFAULT = preset("double_dueling", "default", map="paper-5x5", total_steps=3000, log_every=500)
+# The default preset as it was pinned: exploring starts (on in the default preset since) off.
+DEFAULT = preset("double_dueling", "default", map="paper-5x5", total_steps=3000, log_every=500, exploring_starts=False)
 RANDOM = Config(
     algorithm="dqn",
     map="random-5x5",
@@ -107,11 +109,13 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def _summary_digest(stdout: str) -> str:
-    """The summary without its wall time (``, 12.3 s)``) and the run folder's lines."""
+    """The summary without its wall time (``, 12.3 s)``), the run folder's lines and the lines
+    added since it was pinned (when seeds were solved, an early stop, divergence)."""
     import re
 
     lines = [re.sub(r", [0-9.]+ s\)$", ")", line) for line in stdout.splitlines() if "saved" not in line]
-    lines = [line for line in lines if not line.strip().startswith("next:")]
+    added = ("next:", "solved", "stopped early", "diverged:")
+    lines = [line for line in lines if not line.strip().startswith(added)]
     return hashlib.sha256("\n".join(lines).encode()).hexdigest()[:24]
 
 
@@ -158,7 +162,11 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
     assert got == PINNED_CLI
 
 
-PINNED_COMPARE = "69a9dc70fb61324c5f432a5d"
+# The paper preset's part of results.json, with the config field added since (exploring_starts,
+# False there) dropped: pinned at a594b12 (its whole results.json gave 69a9dc70fb61324c5f432a5d).
+PINNED_COMPARE_PAPER = "53d5585b74e26dabdc4ebb9d"
+# The whole: re-pinned when the default preset gained exploring starts and its map budget.
+PINNED_COMPARE = "cde5e8e0777e95548f8fa982"
 
 
 @pytest.mark.slow
@@ -175,3 +183,8 @@ def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
     doc = json.loads((out / "results.json").read_text())
     text = json.dumps(doc["presets"], sort_keys=True)
     assert hashlib.sha256(text.encode()).hexdigest()[:24] == PINNED_COMPARE
+    paper = doc["presets"]["paper"]
+    for config in paper["configs"].values():
+        assert config.pop("exploring_starts") is False
+    text = json.dumps(paper, sort_keys=True)
+    assert hashlib.sha256(text.encode()).hexdigest()[:24] == PINNED_COMPARE_PAPER, "the paper preset's results changed"

@@ -84,4 +84,5 @@ def test_default_preset_solves_small_suite_maps_with_nothing_set_but_the_map(tmp
         assert rate >= MIN_OPTIMAL_FROM_START, (size, rate)
         assert all(r["diverged_row"] == "" for r in mine)
     table = (tmp_path / "by_shape.md").read_text()
-    assert "| 5x5 | dqn | default | 8 | 32 |" in table and "| 8x8 | double | default |" in table
+    runs_5x5 = 8 * SMALL_SUITE_SEEDS
+    assert f"| 5x5 | dqn | default | 8 | {runs_5x5} |" in table and "| 8x8 | double | default |" in table

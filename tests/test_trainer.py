@@ -33,6 +33,7 @@ CFG = preset(
     buffer_size=500,
     batch_size=32,
     eps_decay_steps=500,
+    exploring_starts=False,  # episodes restart at the map's start: the reset tests below check it
 )
 CFG_DOUBLE = CFG.replace(algorithm="double")
 LEARN_STEPS = 12
@@ -439,3 +440,34 @@ def test_program_cache_is_bounded_and_drops_the_least_recently_used(monkeypatch)
     assert programs.program(("a",), lambda: "again") == "a"  # cached, and now the most recent
     programs.program(("d",), lambda: built.append("d") or "d")
     assert programs.cached_keys() == [("c",), ("a",), ("d",)] and built == ["a", "b", "c", "d"]
+
+
+# --------------------------------------------------------------------------- exploring starts
+
+
+def test_free_cell_picks_the_kth_empty_cell_in_row_major_order(maps):
+    from jaxplan.training.loop import free_cell
+
+    params = maps("tutorial-4x4")  # 14 empty cells (S included; one hazard, the goal)
+    cells = np.asarray(params.cells)
+    empty = [(r, c) for r in range(4) for c in range(4) if cells[r, c] == 0]
+    assert len(empty) == 14
+    for k, u in ((0, 0.0), (0, 0.07), (1, 1 / 14 + 1e-6), (13, 0.9999), (13, 1.0)):
+        assert tuple(np.asarray(free_cell(params, jnp.float32(u)))) == empty[k], (k, u)
+
+
+def test_exploring_starts_reach_cells_that_no_walk_from_the_start_can(keys):
+    # (0, 4) is empty but walled off: only an exploring start puts the agent there.
+    walled = "S.G#."
+    base = preset("dqn", "paper", map=walled, obs_mode="onehot", total_steps=1200, log_every=200, max_steps=5)
+    seen = {}
+    for flag in (False, True):
+        result = jaxplan.train(base.replace(exploring_starts=flag), 2, devices=1)
+        obs = np.asarray(result.state.buffer.data.obs)  # (seeds, capacity, 5) one-hot cells
+        seen[flag] = int(obs[..., 4].sum())  # transitions from (0, 4)
+    assert seen[False] == 0 < seen[True], seen
+
+
+def test_exploring_starts_are_for_fixed_maps_only():
+    with pytest.raises(ValueError, match="exploring_starts: true on random maps"):
+        preset("dqn", "default", map="random-5x5", obs_mode="grid", network="cnn", exploring_starts=True)

@@ -19,7 +19,7 @@ The driver (``jaxplan.training.driver``) jits, vmaps, shards, chunks and checkpo
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import chex
 import jax
@@ -34,12 +34,19 @@ from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
 from jaxplan.config import Config, HyperParams
 from jaxplan.env import observation_shape, observe
+from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
 from jaxplan.training.sources import MapSource, map_source
 from jaxplan.training.state import CycleNoise, Metrics, StepInfo, TrainResult, TrainState
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
 NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
+
+
+def noise_per_step(config: Config) -> int:
+    """Uniforms per env step: ``NOISE_PER_STEP``, plus one for the next episode's start cell
+    with ``exploring_starts``."""
+    return NOISE_PER_STEP + int(config.exploring_starts)
 
 
 class Parts(NamedTuple):
@@ -147,12 +154,18 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
     hp, env_params = state.hparams, state.env_params
     eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
     q = p.network.apply(state.params, state.obs)
-    action = epsilon_greedy_uniform(u, q, eps)
+    action = epsilon_greedy_uniform(u[:NOISE_PER_STEP] if config.exploring_starts else u, q, eps)
     # Neither env draws randomness in step (a fixed map resets to its start; random maps come
     # from the pool refilled per row), so ``state.key`` is passed for the contract only.
     obs, env_state, reward, terminated, truncated, info = p.source.env.step(
         state.key, state.env_state, action, env_params
     )
+    if config.exploring_starts:  # the next episode starts at a uniform free cell, not the map's start
+        fixed = cast(EnvParams, env_params)  # exploring starts are for fixed maps only (Config checks)
+        done_now = terminated | truncated
+        pos = jnp.where(done_now, free_cell(fixed, u[NOISE_PER_STEP]), env_state.pos)
+        env_state = env_state.replace(pos=pos)
+        obs = jnp.where(done_now, observe(config.obs_mode, pos, fixed), obs)
     buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
     done = terminated | truncated
     ep_return = state.ep_return + reward
@@ -179,6 +192,15 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
         v_running=Q_RUNNING_DECAY * state.v_running + (1 - Q_RUNNING_DECAY) * v_here,
     )
     return state, step
+
+
+def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
+    """The ``floor(u * n)``-th of the map's ``n`` empty cells in row-major order: (2,) int32."""
+    free = (env_params.cells == EMPTY).ravel()
+    k = jnp.minimum(jnp.floor(u * free.sum()).astype(jnp.int32), free.sum() - 1)
+    index = jnp.argmax(jnp.cumsum(free) > k)
+    w = env_params.cells.shape[1]
+    return jnp.stack([index // w, index % w]).astype(jnp.int32)
 
 
 def loss(config: Config, params, target_params, batch: Transition, hparams: HyperParams) -> chex.Array:
@@ -233,9 +255,9 @@ def row_noise(config: Config, key: chex.PRNGKey, buffer: Replay) -> CycleNoise:
     known in advance and the replay slots can be drawn before the row runs.
     """
     n_cycles = config.updates_per_row
-    n_act = n_cycles * config.train_freq * NOISE_PER_STEP
+    n_act = n_cycles * config.train_freq * noise_per_step(config)
     bits = jax.random.bits(key, (n_act + n_cycles * config.batch_size,))  # flat: compiles fastest
-    uniforms = unit_uniform(bits[:n_act]).reshape(n_cycles, config.train_freq, NOISE_PER_STEP)
+    uniforms = unit_uniform(bits[:n_act]).reshape(n_cycles, config.train_freq, noise_per_step(config))
     size = jnp.minimum(buffer.size + config.train_freq * jnp.arange(1, n_cycles + 1), buffer.capacity)
     slots = uniform_index(bits[n_act:].reshape(n_cycles, config.batch_size), size[:, None])
     return CycleNoise(act=uniforms, slots=slots)
@@ -311,8 +333,8 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         eval_maps=eval_maps,
     )
     key, key_act = jax.random.split(state.key)
-    bits = jax.random.bits(key_act, (config.learning_starts * NOISE_PER_STEP,))  # flat, see row_noise
-    uniforms = unit_uniform(bits).reshape(config.learning_starts, NOISE_PER_STEP)
+    bits = jax.random.bits(key_act, (config.learning_starts * noise_per_step(config),))  # flat, see row_noise
+    uniforms = unit_uniform(bits).reshape(config.learning_starts, noise_per_step(config))
     state, _ = jax.lax.scan(functools.partial(act, config), state.replace(key=key), uniforms)
     return state
 
