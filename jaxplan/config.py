@@ -5,7 +5,7 @@ Fields fall in two groups:
 - static (fix shapes or the program): ``algorithm``'s dueling part, ``network``, ``hidden``,
   ``init``, ``loss``, ``optimizer``, ``obs_mode``, the map's shape, ``buffer_size``,
   ``batch_size``, ``learning_starts``, ``train_freq``, ``total_steps``, ``log_every``,
-  ``max_grad_norm``;
+  ``max_grad_norm``, ``exploring_starts``;
 - traced (``HyperParams``, may vary across a vmap with one compile): ``lr``, ``discount``,
   ``eps_start``, ``eps_end``, ``eps_decay_steps``, ``tau``, ``target_period`` and the
   double-target flag (so ``dqn``/``double`` share one compile, ``dueling``/``double_dueling``
