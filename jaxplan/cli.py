@@ -180,7 +180,7 @@ def train_summary(config, result, seeds: int, out: str | None = None, elapsed: f
     seeds were solved, whether the run stopped early, and which seeds diverged (with a fix)."""
     import numpy as np
 
-    from jaxplan.training.outcome import divergence_report, solved_report
+    from jaxplan.training.outcome import SolvedStop, divergence_report, solved_report
 
     ev, m = result.evaluation, result.metrics
     steps = int(np.asarray(m.env_steps)[0, -1])
@@ -196,7 +196,7 @@ def train_summary(config, result, seeds: int, out: str | None = None, elapsed: f
         + ("" if config.random_maps else f"   (V*(start) = {_v_star_start(result):.4g})"),
         f"  bias averaged over cells     {_fmt(m.bias_mean[:, -1], sign='+')}",
         f"  episode success (last row)   {_fmt(m.success_rate[:, -1], 3)}",
-        f"  solved                       {solved_report(m, stop.rows if stop else 3)}",
+        f"  solved                       {solved_report(m, (stop or SolvedStop()).rows)}",
     ]
     if stop is not None and steps < config.total_steps:
         lines.append(f"  stopped early                every seed solved; the cap was {config.total_steps} env steps")

@@ -116,6 +116,8 @@ def test_outputs_are_tidy(resumed):
         assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["complete"] and len(manifest["cells"]) == 4 and "jax" in manifest["provenance"]["versions"]
+    for path in (out / "cells").glob("*.json"):
+        assert json.loads(path.read_text())["divergence"] is None  # outcome.divergence_report: no seed diverged
 
 
 def test_random_map_cells_get_one_reachable_map_per_seed_shared_across_algorithms(resumed):

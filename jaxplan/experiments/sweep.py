@@ -122,7 +122,7 @@ from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.loop import seed_keys
-from jaxplan.training.outcome import NEVER, diverged_rows, divergence_hint
+from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
 from jaxplan.training.programs import program
 from jaxplan.training.runtime import compile_events
 from jaxplan.training.state import Metrics
@@ -365,7 +365,8 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
         sl = slice(j * n, (j + 1) * n)
         ev = {f: np.asarray(getattr(evaluation, f))[sl] for f in EVAL_FIELDS}
         met = {f: np.asarray(getattr(metrics, f))[sl] for f in metrics._fields}
-        diverged = diverged_rows(Metrics(**met))
+        cell_metrics = Metrics(**met)
+        diverged = diverged_rows(cell_metrics)
         rows = []
         for i in range(n):
             hit = np.flatnonzero(met["greedy_optimal"][i])
@@ -391,6 +392,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
             "axes": cell.axes(),
             "identity": cell.identity(),
             "rows": rows,
+            "divergence": divergence_report(cell.config, cell_metrics),  # None when no seed diverged
             "curves": curves,
             "timing": {
                 "wall_s": wall / len(cells),
@@ -444,18 +446,6 @@ class SweepReport:
     compiles: int  # static programs in the sweep
     outputs: list[Path]
     wall_s: float
-
-
-def _divergence(cell: Cell, data: dict) -> str | None:
-    """A line naming the cell's diverged seeds, their rows and a fix; ``None`` if none diverged."""
-    bad = [(r["seed"], r["diverged_row"]) for r in data["rows"] if r.get("diverged_row") is not None]
-    if not bad:
-        return None
-    where = ", ".join(f"seed {s} at row {row}" for s, row in bad[:6]) + (", ..." if len(bad) > 6 else "")
-    return (
-        f"{cell.label}: {len(bad)}/{len(data['rows'])} seeds diverged (non-finite loss or Q): {where};"
-        f" fix: {divergence_hint(cell.config)}"
-    )
 
 
 def _groups(cells: list[Cell]) -> dict[tuple, list[Cell]]:
@@ -514,9 +504,8 @@ def run(spec: SweepSpec, stream=None) -> SweepReport:
                         trained.append(cell.hash)
                         optimal = sum(r["optimal"] for r in data["rows"]) / len(data["rows"])
                         notes.append(f"optimal {optimal:.2f}")
-                        warning = _divergence(cell, data)
-                        if warning:
-                            progress.say(warning)
+                        if data["divergence"]:
+                            progress.say(f"{cell.label}: {data['divergence']}")
                         _cell_written(cell)
                     timing = data["timing"]
                     progress.finish(

@@ -233,7 +233,7 @@ def train(
         ckpt.write_run_info(out, spec, key_impl)
         loggers = [CSVLogger(out / ckpt.METRICS_FILE), *loggers]
     resumed_from, t0 = rows_done, time.perf_counter()
-    stopped = stop is not None and parts and _solved(config, devices, stop, state, parts[0], seeds)
+    stopped = stop is not None and bool(parts) and _solved(config, devices, stop, state, parts[0], seeds)
     try:
         while rows_done < config.num_rows and not stopped:
             t_chunk = time.perf_counter()
