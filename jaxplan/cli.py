@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -131,9 +130,10 @@ def cmd_train(args) -> int:
     from jaxplan.training.loggers import CSVLogger, ProgressLogger, TensorBoardLogger
     from jaxplan.training.outcome import NEVER, SolvedStop, diverged_rows
 
-    devices = args.devices or (int(os.environ[runtime.ENV_VAR]) if os.environ.get(runtime.ENV_VAR) else None)
-    if devices:
-        runtime.use_cpu_devices(devices)  # before JAX starts: one XLA device per core shards the seeds
+    try:  # before JAX starts: one XLA CPU device per core shards the seeds; compiles are kept on disk
+        runtime.setup_jax(args.devices, args.cache_dir, not args.no_cache)
+    except ValueError as e:  # a bad $JAXPLAN_CPU_DEVICES
+        raise CLIError(str(e)) from None
     spec = checkpoint.run_spec(config, seeds, seed)
     out = args.out or str(Path("runs") / f"{config.algorithm}-{_map_label(config)}-{checkpoint.spec_hash(spec)[:8]}")
     try:
@@ -482,8 +482,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--stop-every-cell", action="store_true", help="with --stop-when-solved: also optimal from every free cell"
     )
     p.add_argument(
-        "--devices", type=_positive_int, help="CPU devices to shard the seeds over (default $JAXPLAN_CPU_DEVICES or 1)"
+        "--devices",
+        type=_positive_int,
+        help="CPU devices to shard the seeds over (default $JAXPLAN_CPU_DEVICES, else one per core)",
     )
+    p.add_argument(
+        "--cache-dir", help="persistent compilation cache (default $JAXPLAN_CACHE_DIR or ~/.cache/jaxplan/xla)"
+    )
+    p.add_argument("--no-cache", action="store_true", help="compile afresh, without the persistent compilation cache")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=cmd_train)
 

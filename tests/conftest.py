@@ -1,12 +1,17 @@
 """Fixtures shared by the test modules (the constants and helpers behind them: ``helpers.py``)."""
 
+import os
+
 import jax
 import pytest
-from helpers import TINY_PAPER, subprocess_env
+from helpers import TEST_PROCESS_ENV, TINY_PAPER, subprocess_env
 
 import jaxplan
 from jaxplan.env import make_params
 from jaxplan.training import seed_keys
+
+for _name, _value in TEST_PROCESS_ENV.items():  # before any entry point runs in a test process
+    os.environ.setdefault(_name, _value)
 
 
 @pytest.fixture(scope="session")

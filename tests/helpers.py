@@ -30,12 +30,18 @@ PER_EPISODE = ("episode_return", "episode_length", "success_rate", "hazard_rate"
 FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fixed map
 
 
+TEST_CACHE = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
+# The entry points' defaults (one CPU device per core, the persistent cache in ~/.cache) would
+# make results depend on the machine's cores; the tests pin one device unless they ask for more
+# (XLA_FLAGS, ``jax_num_cpu_devices``), and keep compiles in a cache of their own.
+TEST_PROCESS_ENV = {"JAXPLAN_CPU_DEVICES": "1", "JAXPLAN_CACHE_DIR": str(TEST_CACHE)}
+
+
 def subprocess_env(**extra: str) -> dict:
-    """The environment of child processes: a persistent JAX compilation cache shared by the tests
-    that compile the same tiny programs (the test process itself compiles as usual)."""
-    cache = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
-    env = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    return os.environ | env | extra
+    """The environment of child processes: ``TEST_PROCESS_ENV`` and a persistent JAX compilation
+    cache shared by the tests that compile the same tiny programs."""
+    env = {"JAX_COMPILATION_CACHE_DIR": str(TEST_CACHE), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    return os.environ | TEST_PROCESS_ENV | env | extra
 
 
 def leaves(tree) -> list[tuple[str, str, tuple, bytes]]:

@@ -14,17 +14,164 @@ SCRIPT = REPO / "experiments" / "bench.py"
 
 @pytest.mark.slow
 def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_path):
-    only = ["baseline/python-loop/1", "env-only/1", "paper-5x5/paper/1"]
+    only = ["baseline/", "env-only/1", "paper-5x5/paper/1", "paper-5x5/paper/16", "gemm/", "paper-5x5/paper-h64"]
     cmd = [sys.executable, str(SCRIPT), "--steps", "1200", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "bench.json").read_text())
     rows = {r["name"]: r for r in report["workloads"]}
-    assert set(only) <= set(rows)  # --only takes prefixes (env-only/1 also runs env-only/1024)
+    names = {"baseline/python-loop/1", "baseline/numpy-loop/1", "env-only/1", "paper-5x5/paper/1", "gemm/fp32/1"}
+    assert names <= set(rows)  # --only takes prefixes (env-only/1 also runs env-only/1024)
+    loop_rate, numpy_rate = (rows[f"baseline/{k}-loop/1"]["steps_per_s"] for k in ("python", "numpy"))
     for r in rows.values():
-        assert r["steps_per_s"] > 0 and r["compile_s"] > 0 and r["peak_rss_mb"] > 0
-        assert r["x_baseline"] == pytest.approx(r["steps_per_s"] / rows["baseline/python-loop/1"]["steps_per_s"])
+        assert r["peak_rss_mb"] > 0
+        if r["kind"] == "gemm":
+            assert r["jax_gflops"] > 0 and r["numpy_gflops"] > 0
+            continue
+        assert r["steps_per_s"] > 0
+        assert r["x_baseline"] == pytest.approx(r["steps_per_s"] / loop_rate)
+        assert r["x_numpy"] == pytest.approx(r["steps_per_s"] / numpy_rate)
     train = rows["paper-5x5/paper/1"]
     assert train["frac_env_ceiling"] == pytest.approx(train["steps_per_s"] / rows["env-only/1"]["steps_per_s"])
     assert train["updates"] == (1200 - 200) // 5  # prefill 200 steps, then one update per 5 steps
+    assert train["compile_s"] == pytest.approx(train["trace_s"] + train["xla_s"])
+    h64 = rows["paper-5x5/paper-h64/64"]
+    assert h64["frac_gemm"] == pytest.approx(
+        h64["useful_flops"] * h64["steps_per_s"] / 1e9 / rows["gemm/fp32/1"]["jax_gflops"]
+    )
+    assert rows["baseline/numpy-loop/1"]["updates"] == (1200 - 200) // 5
     assert list(tmp_path.iterdir()) == [tmp_path / "bench.json"]  # no temporary left behind
+
+
+@pytest.mark.slow
+def test_bench_pure_path_and_warm_cache_workloads(tmp_path):
+    """The README's pure ``make_train`` path and a compile from a warm persistent cache run, and
+    the warm compile skips most of XLA's work."""
+    only = ["paper-5x5/paper/256/pure", "paper-5x5/paper/256/cache-warm"]
+    cmd = [sys.executable, str(SCRIPT), "--steps", "600", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {r["name"]: r for r in json.loads((tmp_path / "bench.json").read_text())["workloads"]}
+    assert rows["paper-5x5/paper/256/pure"]["steps_per_s"] > 0
+    warm = rows["paper-5x5/paper/256/cache-warm"]
+    assert warm["xla_s"] < rows["paper-5x5/paper/256/pure"]["xla_s"] / 2
+
+
+# --------------------------------------------------------------------------- the NumPy baseline
+
+
+@pytest.mark.parametrize("map_name", ["tutorial-4x4", "paper-5x5", "maze-10x10"])
+def test_numpy_baseline_env_steps_like_gridworld(map_name):
+    """The NumPy loop's env gives GridWorld's observation, reward, termination and truncation on
+    random action sequences (walls, hazards, the border and the time limit included)."""
+    import jax
+    import numpy as np
+
+    from jaxplan.config import preset
+    from jaxplan.env import GridWorld, make_params
+    from jaxplan.experiments.numpy_dqn import GridNP
+
+    config = preset("dqn", "paper", map=map_name, max_steps=30)
+    params = make_params(map_name, 30)
+    env, ref = GridNP(config), GridWorld(obs_mode="offset")
+    step = jax.jit(ref.step)
+    rng = np.random.default_rng(0)
+    obs_np = env.reset()
+    obs, state = ref.reset(jax.random.key(0), params)
+    ends = 0
+    for _ in range(300):
+        a = int(rng.integers(4))
+        next_np, r_np, term_np, trunc_np = env.step(a)
+        obs, state, r, term, trunc, info = step(jax.random.key(0), state, a, params)
+        np.testing.assert_array_equal(next_np, np.asarray(info["final_observation"]))
+        assert (r_np, term_np, trunc_np) == (float(r), bool(term), bool(trunc))
+        if term_np or trunc_np:
+            ends += 1
+            obs_np = env.reset()
+        else:
+            obs_np = next_np
+        np.testing.assert_array_equal(obs_np, np.asarray(obs))
+    assert ends > 0
+
+
+@pytest.mark.parametrize("algorithm", ["dqn", "double"])
+def test_numpy_baseline_gradient_is_jax_grad_of_the_trainers_loss(algorithm):
+    """Same weights, same batch: the NumPy loss and its hand-written backward pass equal
+    ``jax.value_and_grad(loop.loss)`` (the fused trainer's) for the DQN and Double targets."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxplan.agents.replay import Transition
+    from jaxplan.config import preset
+    from jaxplan.experiments.numpy_dqn import NumpyDQN
+    from jaxplan.training import loop
+
+    config = preset(algorithm, "paper", map="paper-5x5")
+    agent = NumpyDQN(config, seed=3)
+    agent.target = [(w + 0.05, b - 0.02) for w, b in agent.params]  # online and target differ
+    rng = np.random.default_rng(1)
+    n = config.batch_size
+    batch = Transition(
+        obs=rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+        action=rng.integers(0, 4, n),
+        reward=rng.choice([-1.0, 0.0, 1.0], n).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+        terminated=rng.random(n) < 0.3,
+    )
+
+    def flax(layers):
+        return {"params": {"Dense_0": {"kernel": layers[0][0], "bias": layers[0][1]},
+                           "q": {"kernel": layers[1][0], "bias": layers[1][1]}}}  # fmt: skip
+
+    value, grads = agent.loss_and_grads(*batch)
+    jbatch = Transition(*(jnp.asarray(x) for x in batch))
+    jvalue, jgrads = jax.value_and_grad(
+        lambda p: loop.loss(config, p, flax(agent.target), jbatch, config.hyperparams())
+    )(flax(agent.params))
+    assert value == pytest.approx(float(jvalue), rel=1e-5)
+    for got, want in zip(jax.tree.leaves(flax(grads)), jax.tree.leaves(jgrads), strict=True):
+        np.testing.assert_allclose(got, np.asarray(want), rtol=1e-4, atol=1e-6)
+
+
+def test_numpy_baseline_learns_the_tutorial_maze():
+    """The baseline is a working DQN: with the default preset's 64x64 network and epsilon
+    annealed from 1, most seeds find the tutorial maze's 4-move path within 6k env steps."""
+    from jaxplan.config import preset
+    from jaxplan.experiments.numpy_dqn import NumpyDQN
+
+    config = preset(
+        "dqn", "paper", map="tutorial-4x4", hidden=(64, 64), init="default", eps_start=1.0, eps_end=0.05,
+        eps_decay_steps=3000, lr=1e-3,
+    )  # fmt: skip
+    lengths = []
+    for seed in range(4):
+        agent = NumpyDQN(config, seed=seed)
+        agent.run(6000)
+        lengths.append(agent.greedy_path_length())
+    assert sum(length == 4 for length in lengths) >= 3, lengths
+
+
+def test_numpy_baseline_refuses_what_it_does_not_implement():
+    from jaxplan.config import preset
+    from jaxplan.experiments.numpy_dqn import NumpyDQN
+
+    with pytest.raises(ValueError, match="dueling"):
+        NumpyDQN(preset("dueling", "paper", map="paper-5x5"))
+    with pytest.raises(ValueError, match="rmsprop"):
+        NumpyDQN(preset("dqn", "paper", map="paper-5x5", optimizer="adam"))
+
+
+def test_useful_flops_counted_by_hand():
+    """2 FLOPs per weight per sample. paper (2 -> 10 -> 4): forward 2 * (2*10 + 10*4) = 120; an
+    update every 5 steps on 32 samples: forward, backward (2x) and target = 4 passes, 15,360
+    FLOPs, 3,072 per step; plus acting: 3,192. Double adds the online pass on s'."""
+    from jaxplan.config import preset
+    from jaxplan.experiments.bench import useful_flops_per_step
+
+    assert useful_flops_per_step(preset("dqn", "paper", map="paper-5x5")) == 3192
+    assert useful_flops_per_step(preset("double", "paper", map="paper-5x5")) == 120 + 32 * 120 * 5 / 5
+    h64 = preset("dqn", "paper", map="paper-5x5", hidden=(64, 64))
+    forward = 2 * (2 * 64 + 64 * 64 + 64 * 4)
+    assert useful_flops_per_step(h64) == forward + 32 * forward * 4 / 5
+    assert useful_flops_per_step(preset("dqn", "default", map="paper-5x5", network="cnn", obs_mode="grid")) is None

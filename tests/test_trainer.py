@@ -284,6 +284,20 @@ def test_make_train_traces_once_for_new_batches_of_seeds(vmapped_runs):
     assert not bitwise_equal(first.state.params, other.state.params)
 
 
+def test_pure_make_train_path_equals_the_driver_bitwise():
+    """``jax.jit(jax.vmap(make_train(config)))(keys)`` (defaults closed over as constants) gives
+    the driver's run bitwise, for both targets: the constant ``double`` is not folded into
+    another program (that fold made the pure path 1.6x slower, see ``loop.loss``)."""
+    for config in (CFG, CFG_DOUBLE):
+        pure = jax.jit(jax.vmap(make_train(config)))(seed_keys(0, 3))
+        run = jaxplan.train(config, seeds=3, devices=1)
+        # bias_mean, a mean over the map's cells of Q - V*, is reduced in another order when the
+        # map is a constant: equal up to float rounding. Everything else is equal bitwise.
+        np.testing.assert_allclose(pure.metrics.bias_mean, run.metrics.bias_mean, rtol=1e-6, atol=1e-7)
+        same = lambda r: r._replace(metrics=r.metrics._replace(bias_mean=None))  # noqa: E731
+        assert bitwise_equal(same(pure), same(run))
+
+
 def test_same_seed_gives_bitwise_identical_results(vmapped_runs, driver_runs):
     first, second, _, _ = vmapped_runs
     assert bitwise_equal(first.state.params, second.state.params)

@@ -1,11 +1,16 @@
-"""Benchmark the fused trainer against the machine's ceiling and a per-step Python loop.
+"""Benchmark the fused trainer against the machine's ceiling and two per-step loops.
 
     python experiments/bench.py [--steps N] [--repeats R] [--out results/bench] [--only NAME ...]
 
 Every workload runs in its own subprocess (so peak resident memory is its own) and prints
-compile time, median run time over ``--repeats``, aggregate env steps/s, gradient updates/s
-and peak RSS. Figures are also given as ratios to the per-step baseline of the same run:
-these machines are shared and noisy, so quote the ratios.
+compile time (split into trace + lowering and XLA; ``cache-warm`` rows compile again from a
+persistent cache filled by a first process), median run time over ``--repeats``, aggregate env
+steps/s, gradient updates/s and peak RSS. Figures are also given as ratios to two baselines of
+the same run, quote those (these machines are shared and noisy): the per-step loop of jitted
+jaxplan pieces driven by Python (``x loop``) and a plain NumPy per-step DQN like the
+tutorial's (``x numpy``, ``numpy_dqn``). ``gemm`` rows measure the machine's fp32 matrix
+multiply rate; rows of MLP configs carry the useful FLOPs per env step (``useful_flops``) and
+the fraction of that rate they reach.
 """
 
 from __future__ import annotations
@@ -18,31 +23,43 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
-from jaxplan.config import preset
+from jaxplan.config import Config, preset
 from jaxplan.env import GridWorld
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
-from jaxplan.training.runtime import use_cpu_devices
+from jaxplan.training.runtime import default_device_count, use_cpu_devices
 
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
+AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
+H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
 WORKLOADS = (
-    # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core)
-    # [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
+    # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core;
+    # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
+    # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
+    # cached (train, compiled from a warm persistent cache), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
+    ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/auto", "train", "paper", "paper-5x5", 256, AUTO),
     *[(f"paper-5x5/paper/{n}/2dev", "train", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
     *[(f"paper-5x5/paper/256/{impl}", "train", "paper", "paper-5x5", 256, 1, impl) for impl in ("rbg", "unsafe_rbg")],
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
+    (f"paper-5x5/{H64}/64", "train", H64, "paper-5x5", 64, 1),
+    ("gemm/fp32/1", "gemm", "paper", "paper-5x5", 1, 1),
     *[(f"env-only/{n}", "env", "paper", "paper-5x5", n, 1) for n in (1, 64, 256, 1024)],
     *[(f"env-only/{n}/2dev", "env", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("baseline/python-loop/1", "loop", "paper", "paper-5x5", 1, 1),
+    ("baseline/numpy-loop/1", "numpy", "paper", "paper-5x5", 1, 1),
     ("buffer/paper/64/x1", "buffer1", "paper", "paper-5x5", 64, 1),
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
@@ -54,24 +71,87 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def useful_flops_per_step(config: Config) -> float | None:
+    """Multiply-add FLOPs (2 per weight per sample) an MLP config needs per env step, None for
+    other networks: the acting forward pass on one observation, and per update (one every
+    ``train_freq`` steps) the forward pass on the batch, its backward pass (twice the forward:
+    input and weight gradients), the target network on the next observations and, for the
+    Double target, the online network on them too."""
+    if config.network != "mlp":
+        return None
+    sizes = (2, *config.hidden, 4) if config.obs_mode == "offset" else None
+    if sizes is None:
+        return None
+    forward = sum(2 * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))  # per sample
+    if config.dueling:
+        forward += 2 * sizes[-2] * 1  # the value head beside the advantage head
+    per_update = config.batch_size * forward * (1 + 2 + 1 + int(config.double))
+    return forward + per_update / config.train_freq
+
+
+def gemm_rate(size: int = 512, repeats: int = 5) -> dict:
+    """fp32 GEMM rate of one XLA CPU device (``jnp.dot`` of two size x size matrices) and of NumPy."""
+    a = jax.random.normal(jax.random.key(0), (size, size), jax.numpy.float32)
+    dot = jax.jit(jax.numpy.dot)
+    jax.block_until_ready(dot(a, a))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(dot(a, a))
+        times.append(time.perf_counter() - t0)
+    an = np.asarray(a)
+    np_times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        an @ an
+        np_times.append(time.perf_counter() - t0)
+    flops = 2 * size**3
+    jax_rate, numpy_rate = flops / statistics.median(times) / 1e9, flops / statistics.median(np_times) / 1e9
+    return dict(jax_gflops=jax_rate, numpy_gflops=numpy_rate)
+
+
+def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
+    if preset_name == H64:
+        return preset("dqn", "paper", map=map_name, hidden=(64, 64), **overrides)
+    return preset("dqn", preset_name, map=map_name, **overrides)
+
+
 def run_one(
     kind: str, preset_name: str, map_name: str, seeds: int, steps: int, repeats: int, devices: int, prng: str = THREEFRY
 ) -> dict:
     """Time one workload in this process (called in a subprocess)."""
+    devices = devices or default_device_count()
     use_cpu_devices(devices)  # before any JAX work
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     overrides = {}
-    base = preset("dqn", preset_name, map=map_name)
+    base = bench_config(preset_name, map_name)
     learn = max(base.log_every, (steps - base.learning_starts) // base.log_every * base.log_every)
     overrides["total_steps"] = base.learning_starts + learn
     if kind == "buffer4":
         overrides["buffer_size"] = base.buffer_size * 4
-    config = preset("dqn", preset_name, map=map_name, **overrides)
+    config = bench_config(preset_name, map_name, **overrides)
     total = config.total_steps
     mesh = resolve_devices(devices)
 
-    if kind == "loop":  # the tutorials' way: jitted pieces driven by Python, one step at a time
+    if kind == "gemm":
+        rate = gemm_rate()
+        return dict(compile_s=0.0, run_s=1.0, env_steps=0, updates=0, **rate)
+
+    if kind == "numpy":  # the tutorial's way: NumPy and Python, one env step at a time
+        from jaxplan.experiments.numpy_dqn import NumpyDQN
+
+        n = min(total, 20_000)
+        times = []
+        for r in range(repeats):
+            agent = NumpyDQN(config, seed=r)
+            t0 = time.perf_counter()
+            agent.run(n)
+            times.append(time.perf_counter() - t0)
+        updates = (n - config.learning_starts) // config.train_freq
+        return dict(compile_s=0.0, run_s=statistics.median(times), env_steps=n, updates=updates)
+
+    if kind == "loop":  # jitted jaxplan pieces driven by Python, one env step at a time
 
         def act_one(state):  # one env step with its own key, as a per-step loop would do it
             key, key_step = jax.random.split(state.key)
@@ -129,20 +209,36 @@ def run_one(
             times.append(time.perf_counter() - t0)
         return dict(compile_s=compile_s, run_s=statistics.median(times), env_steps=seeds * total, updates=0)
 
-    fn = loop_program(config, "train", mesh)  # the driver's one-shot program
     hp, ep = loop.batch_inputs(config, seeds)
+    if kind == "pure":  # the README's way to reuse the trainer: defaults closed over, keys only
+        fn = jax.jit(jax.vmap(loop.make_train(config)))
+        args = ()
+    else:
+        fn = loop_program(config, "train", mesh)  # the driver's one-shot program
+        args = (hp, ep)
     keys = loop.seed_keys(0, seeds)
-    t0 = time.perf_counter()
-    compiled = fn.lower(keys, hp, ep).compile()
-    compile_s = time.perf_counter() - t0
+    t_start = time.perf_counter()
+    lowered = fn.lower(keys, *args)
+    t_lowered = time.perf_counter()
+    compiled = lowered.compile()
+    t_compiled = time.perf_counter()
     times = []
     for r in range(repeats):
         keys = loop.seed_keys(r + 1, seeds)
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(keys, hp, ep))
+        jax.block_until_ready(compiled(keys, *args))
         times.append(time.perf_counter() - t0)
     updates = seeds * config.num_rows * config.updates_per_row
-    return dict(compile_s=compile_s, run_s=statistics.median(times), env_steps=seeds * total, updates=updates)
+    return dict(
+        compile_s=t_compiled - t_start,
+        trace_s=t_lowered - t_start,
+        xla_s=t_compiled - t_lowered,
+        run_s=statistics.median(times),
+        env_steps=seeds * total,
+        updates=updates,
+        useful_flops=useful_flops_per_step(config),
+        devices_used=len(mesh),
+    )
 
 
 def main(argv=None) -> int:
@@ -179,23 +275,39 @@ def main(argv=None) -> int:
             str(args.repeats),
         ]
         cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices), prng]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+        with tempfile.TemporaryDirectory() as cache:
+            if kind == "cached":  # a first process fills a fresh persistent cache; the second is timed
+                env |= {"JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+                subprocess.run(cmd, capture_output=True, text=True, env=env)
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             print(f"{name}: failed\n{proc.stderr[-2000:]}", file=sys.stderr)
             return 1
         row = json.loads(proc.stdout.strip().splitlines()[-1])
-        row.update(name=name, kind=kind, seeds=seeds, devices=devices, prng=prng)
+        row.update(name=name, kind=kind, seeds=seeds, devices=row.get("devices_used", devices), prng=prng)
         row["steps_per_s"] = row["env_steps"] / row["run_s"]
         row["updates_per_s"] = row["updates"] / row["run_s"]
         rows.append(row)
-        print(f"  {name:26s} {row['steps_per_s']:>14,.0f} steps/s", flush=True)
+        if kind == "gemm":
+            print(f"  {name:26s} {row['jax_gflops']:>14,.1f} GFLOP/s (numpy {row['numpy_gflops']:.1f})", flush=True)
+        else:
+            print(f"  {name:26s} {row['steps_per_s']:>14,.0f} steps/s", flush=True)
 
     base = next((r for r in rows if r["kind"] == "loop"), None)
+    numpy_base = next((r for r in rows if r["kind"] == "numpy"), None)
+    gemm = next((r for r in rows if r["kind"] == "gemm"), None)
     env_ceiling = {(r["seeds"], r["devices"]): r["steps_per_s"] for r in rows if r["kind"] == "env"}
     for r in rows:
-        r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base else None
+        timed = r["kind"] != "gemm"
+        r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
+        r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and r["kind"] == "train" else None
+        trainer = r["kind"] in ("train", "pure", "cached")
+        r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
+        if r.get("useful_flops"):
+            r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9
+            r["frac_gemm"] = r["useful_gflops"] / gemm["jax_gflops"] if gemm else None
     buf = {r["kind"]: r for r in rows if r["kind"].startswith("buffer")}
     buffer_check = None
     if len(buf) == 2:
@@ -212,15 +324,26 @@ def main(argv=None) -> int:
         "repeats": args.repeats,
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    header = f"{'workload':26s} {'compile s':>9s} {'run s':>8s} {'steps/s':>13s} {'updates/s':>11s}"
-    header += f" {'RSS MB':>8s} {'x loop':>8s} {'of env':>7s}"
+    header = f"{'workload':30s} {'compile s':>9s} {'trace s':>7s} {'run s':>8s} {'steps/s':>13s} {'updates/s':>11s}"
+    header += f" {'RSS MB':>8s} {'x loop':>8s} {'x numpy':>8s} {'of env':>7s} {'GFLOP/s':>8s} {'of gemm':>7s}"
     print(header)
+
+    def cell(value, fmt: str, width: int) -> str:
+        return format(value, fmt) if value is not None else " " * width
+
     for r in rows:
-        xb = f"{r['x_baseline']:8.1f}" if r["x_baseline"] else f"{'':8s}"
-        fe = f"{100 * r['frac_env_ceiling']:6.1f}%" if r["frac_env_ceiling"] else f"{'':7s}"
+        if r["kind"] == "gemm":
+            print(f"{r['name']:30s} {'':>9s} {'':>7s} {'':>8s} {'':>13s} {'':>11s} {r['peak_rss_mb']:8.0f}"
+                  f" {'':>8s} {'':>8s} {'':>7s} {r['jax_gflops']:8.1f}")  # fmt: skip
+            continue
+        frac_env = r["frac_env_ceiling"] and 100 * r["frac_env_ceiling"]
+        frac_gemm = r.get("frac_gemm") and 100 * r["frac_gemm"]
         print(
-            f"{r['name']:26s} {r['compile_s']:9.2f} {r['run_s']:8.3f} {r['steps_per_s']:13,.0f}"
-            f" {r['updates_per_s']:11,.0f} {r['peak_rss_mb']:8.0f} {xb} {fe}"
+            f"{r['name']:30s} {r['compile_s']:9.2f} {cell(r.get('trace_s'), '7.2f', 7)} {r['run_s']:8.3f}"
+            f" {r['steps_per_s']:13,.0f} {r['updates_per_s']:11,.0f} {r['peak_rss_mb']:8.0f}"
+            f" {cell(r['x_baseline'], '8.1f', 8)} {cell(r['x_numpy'], '8.1f', 8)} {cell(frac_env, '6.1f', 6)}"
+            f"{'%' if frac_env else ' '} {cell(r.get('useful_gflops'), '8.2f', 8)}"
+            f" {cell(frac_gemm, '6.1f', 6)}{'%' if frac_gemm else ' '}"
         )
     if buffer_check:
         verdict = "ok" if buffer_check["ok"] else "GROWS with capacity"

@@ -26,6 +26,7 @@ from typing import Any
 from jaxplan.errors import UsageError, one_line
 from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import Chunk, clock
+from jaxplan.training.runtime import default_device_count
 
 EXTRA_VERSIONS = ("chex", "matplotlib", "tensorboardX")  # beyond checkpoint.versions(): what drew the results
 
@@ -83,11 +84,20 @@ def names(values, flag: str, allowed=None, aliases=None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def add_jax_flags(p: argparse.ArgumentParser, workers: int = 2) -> None:
-    """``--workers``, ``--cache-dir``, ``--no-cache`` and ``--logdir``, shared by the experiments."""
-    p.add_argument("--workers", type=int_at_least(1), default=workers, help=f"CPU devices to use (default {workers})")
+def add_device_flags(p: argparse.ArgumentParser, workers: int | None = None) -> None:
+    """``--workers`` (default ``runtime.default_device_count()``: one CPU device per core),
+    ``--cache-dir`` and ``--no-cache`` (the persistent compilation cache is on by default)."""
+    workers = default_device_count() if workers is None else workers
+    p.add_argument(
+        "--workers", type=int_at_least(1), default=workers, help=f"CPU devices to use (default {workers}: one per core)"
+    )
     p.add_argument("--cache-dir", default=None, help="JAX persistent compilation cache (default ~/.cache/jaxplan/xla)")
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (a cold run)")
+
+
+def add_jax_flags(p: argparse.ArgumentParser, workers: int | None = None) -> None:
+    """``add_device_flags`` and ``--logdir``, shared by the experiments."""
+    add_device_flags(p, workers)
     p.add_argument("--logdir", default=None, help="also write TensorBoard event files and metrics.csv per run here")
 
 

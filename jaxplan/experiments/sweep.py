@@ -124,7 +124,7 @@ from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.loop import seed_keys
 from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
 from jaxplan.training.programs import program
-from jaxplan.training.runtime import compile_events
+from jaxplan.training.runtime import compile_events, setup_jax
 from jaxplan.training.state import Metrics
 
 SCHEMA = 1  # version of the cell-file format (part of every cell hash)
@@ -529,9 +529,15 @@ def run(spec: SweepSpec, stream=None) -> SweepReport:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry: 0 on success, 2 on bad input (one line on stderr), 130 if interrupted."""
+
+    def start(spec: SweepSpec) -> int:
+        if not spec.dry_run:  # before JAX starts: one CPU device per core, compiles kept on disk
+            setup_jax(spec.workers, spec.cache_dir, spec.cache)
+        return run(spec) and 0
+
     return run_main(
         "jaxplan sweep",
         lambda: parse_args(argv),
-        lambda spec: run(spec) and 0,
+        start,
         "finished cells are saved: rerun the same command to resume",
     )

@@ -16,7 +16,7 @@ from jaxplan.env import suite
 from jaxplan.env.maps import PRESETS as MAP_PRESETS
 from jaxplan.env.maps import check_map
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.runner import names
+from jaxplan.experiments.runner import add_device_flags, names
 
 DEFAULT_ALGORITHMS = ALGORITHMS
 DEFAULT_MAPS = ("paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16", "random-8x8")
@@ -80,6 +80,9 @@ class SweepSpec:
     dry_run: bool = False
     report_only: bool = False
     progress: bool = True
+    workers: int | None = None  # CPU devices (None: ``runtime.default_device_count()``)
+    cache: bool = True  # the persistent compilation cache
+    cache_dir: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The settings that define the sweep (JSON-friendly)."""
@@ -88,7 +91,7 @@ class SweepSpec:
         d["set"] = {k: _jsonable(v) for k, v in d.pop("overrides").items()}
         for k in ("algorithms", "maps", "presets"):
             d[k] = list(d[k])
-        for k in ("dry_run", "report_only", "progress"):
+        for k in ("dry_run", "report_only", "progress", "workers", "cache", "cache_dir"):  # how, not what
             d.pop(k)
         return d
 
@@ -199,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_false", dest="progress", default=True, help="no progress output")
     p.add_argument("--dry-run", action="store_true", dest="dry_run", help="print the plan and exit")
     p.add_argument("--report-only", action="store_true", dest="report_only", help="rebuild outputs, train nothing")
+    add_device_flags(p)
     return p
 
 
@@ -242,6 +246,7 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
             raise SweepError(f"plots: {plots!r}; rule: true or false")
         spec.plots = plots
     spec.progress, spec.dry_run, spec.report_only = args.progress, args.dry_run, args.report_only
+    spec.workers, spec.cache, spec.cache_dir = args.workers, not args.no_cache, args.cache_dir
 
     # grid: spec-file values first, flags replace keys they name
     raw_grid: dict[str, list] = {}

@@ -177,7 +177,10 @@ def train(
       hparams, env_params: single (broadcast to every seed) or batched with a leading axis of
         size ``seeds``, leaf by leaf; ``env_params`` is a ``MapDistribution`` on random-map
         configs, else ``EnvParams`` of maps of the config's shape.
-      devices: ``None`` for every local device, a count, or a list of devices.
+      devices: ``None`` for every local device (at most one per seed), a count, or a list of
+        devices. Results agree across device counts in their integers; floats may differ in
+        their last bits (XLA vectorizes another batch size differently), so a run reproduces
+        bitwise on the same device count.
       chunk_rows: metrics rows per compiled chunk (default: one program, or about
         ``DEFAULT_CHUNKS`` chunks when there are checkpoints or loggers).
       out_dir: a run folder: a checkpoint after every chunk (the newest ``keep`` kept), the
@@ -194,7 +197,7 @@ def train(
         ``outcome.solved_rows`` says when each seed got there.
     """
     seeds = _positive_int("seeds", seeds)
-    devices = resolve_devices(devices)
+    devices = resolve_devices(devices)[:seeds] if devices is None else resolve_devices(devices)
     hp, ep = loop.batch_inputs(config, seeds, hparams, env_params)
     keys = loop.seed_keys(seed, seeds) if keys is None else keys
     if jnp.shape(keys) != (seeds,):

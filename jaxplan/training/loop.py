@@ -210,8 +210,12 @@ def loss(config: Config, params, target_params, batch: Transition, hparams: Hype
     q_t_target = network.apply(target_params, batch.next_obs)  # (B, 4)
     q_t_online = jax.lax.stop_gradient(network.apply(params, batch.next_obs))  # (B, 4)
     discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
+    # The barrier keeps XLA from folding a constant ``double`` (``make_train``'s defaults closed
+    # over): with the select folded away, XLA:CPU fused the ``paper`` trainer into a program
+    # 1.6-1.9x slower (measured at 256 seeds); the values are the same either way.
+    double = jax.lax.optimization_barrier(hparams.double)
     td = jax.vmap(td_error, in_axes=(0, 0, 0, 0, 0, 0, None))(
-        q_tm1, batch.action, batch.reward, discount_t, q_t_target, q_t_online, hparams.double
+        q_tm1, batch.action, batch.reward, discount_t, q_t_target, q_t_online, double
     )
     return td_loss(td, config.loss)
 
