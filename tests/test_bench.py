@@ -174,4 +174,8 @@ def test_useful_flops_counted_by_hand():
     h64 = preset("dqn", "paper", map="paper-5x5", hidden=(64, 64))
     forward = 2 * (2 * 64 + 64 * 64 + 64 * 4)
     assert useful_flops_per_step(h64) == forward + 32 * forward * 4 / 5
+    onehot = preset("dqn", "default", map="paper-5x5")  # 25 one-hot inputs -> 64 -> 64 -> 4
+    forward = 2 * (25 * 64 + 64 * 64 + 64 * 4)
+    passes = 4 + int(onehot.double)
+    assert useful_flops_per_step(onehot) == forward + onehot.batch_size * forward * passes / onehot.train_freq
     assert useful_flops_per_step(preset("dqn", "default", map="paper-5x5", network="cnn", obs_mode="grid")) is None

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import os
 import platform
 import statistics
@@ -31,7 +32,7 @@ import jax
 import numpy as np
 
 from jaxplan.config import Config, preset
-from jaxplan.env import GridWorld
+from jaxplan.env import GridWorld, observation_shape
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
@@ -79,9 +80,7 @@ def useful_flops_per_step(config: Config) -> float | None:
     Double target, the online network on them too."""
     if config.network != "mlp":
         return None
-    sizes = (2, *config.hidden, 4) if config.obs_mode == "offset" else None
-    if sizes is None:
-        return None
+    sizes = (math.prod(observation_shape(config.obs_mode, config.map_shape)), *config.hidden, 4)
     forward = sum(2 * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))  # per sample
     if config.dueling:
         forward += 2 * sizes[-2] * 1  # the value head beside the advantage head
