@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -88,25 +89,28 @@ def useful_flops_per_step(config: Config) -> float | None:
     return forward + per_update / config.train_freq
 
 
+def median_seconds(make: Callable[[int], Callable[[], object]], repeats: int) -> float:
+    """Median wall time of ``make(r)()`` over repeats ``r = 0..repeats-1``; ``make(r)`` (inputs,
+    keys) runs outside the timing, the call inside it up to ``jax.block_until_ready``."""
+    times = []
+    for r in range(repeats):
+        thunk = make(r)
+        t0 = time.perf_counter()
+        jax.block_until_ready(thunk())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def gemm_rate(size: int = 512, repeats: int = 5) -> dict:
     """fp32 GEMM rate of one XLA CPU device (``jnp.dot`` of two size x size matrices) and of NumPy."""
     a = jax.random.normal(jax.random.key(0), (size, size), jax.numpy.float32)
     dot = jax.jit(jax.numpy.dot)
     jax.block_until_ready(dot(a, a))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(dot(a, a))
-        times.append(time.perf_counter() - t0)
     an = np.asarray(a)
-    np_times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        an @ an
-        np_times.append(time.perf_counter() - t0)
     flops = 2 * size**3
-    jax_rate, numpy_rate = flops / statistics.median(times) / 1e9, flops / statistics.median(np_times) / 1e9
-    return dict(jax_gflops=jax_rate, numpy_gflops=numpy_rate)
+    jax_s = median_seconds(lambda _: lambda: dot(a, a), repeats)
+    numpy_s = median_seconds(lambda _: lambda: an @ an, repeats)
+    return dict(jax_gflops=flops / jax_s / 1e9, numpy_gflops=flops / numpy_s / 1e9)
 
 
 def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
@@ -141,14 +145,9 @@ def run_one(
         from jaxplan.experiments.numpy_dqn import NumpyDQN
 
         n = min(total, 20_000)
-        times = []
-        for r in range(repeats):
-            agent = NumpyDQN(config, seed=r)
-            t0 = time.perf_counter()
-            agent.run(n)
-            times.append(time.perf_counter() - t0)
+        run_s = median_seconds(lambda r: functools.partial(NumpyDQN(config, seed=r).run, n), repeats)
         updates = (n - config.learning_starts) // config.train_freq
-        return dict(compile_s=0.0, run_s=statistics.median(times), env_steps=n, updates=updates)
+        return dict(compile_s=0.0, run_s=run_s, env_steps=n, updates=updates)
 
     if kind == "loop":  # jitted jaxplan pieces driven by Python, one env step at a time
 
@@ -166,16 +165,18 @@ def run_one(
         jax.block_until_ready(state)
         compile_s = time.perf_counter() - t0
         n = min(total, 5_000)  # enough to time a per-step loop
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
+        carry = [state]  # each repeat continues from the last
+
+        def steps():
+            state = carry[0]
             for i in range(n):
                 state, _ = act(state)
                 if (i + 1) % config.train_freq == 0:
                     state, _ = learn_fn(state)
-            jax.block_until_ready(state)
-            times.append(time.perf_counter() - t0)
-        run_s = statistics.median(times)
+            carry[0] = state
+            return state
+
+        run_s = median_seconds(lambda _: steps, repeats)
         return dict(compile_s=compile_s, run_s=run_s, env_steps=n, updates=n // config.train_freq)
 
     if kind == "env":  # the ceiling: the env alone with random actions, no learner
@@ -200,13 +201,8 @@ def run_one(
         t0 = time.perf_counter()
         jax.block_until_ready(fn(keys, env_batch))
         compile_s = time.perf_counter() - t0
-        times = []
-        for r in range(repeats):
-            keys = loop.seed_keys(r + 1, seeds)
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(keys, env_batch))
-            times.append(time.perf_counter() - t0)
-        return dict(compile_s=compile_s, run_s=statistics.median(times), env_steps=seeds * total, updates=0)
+        run_s = median_seconds(lambda r: functools.partial(fn, loop.seed_keys(r + 1, seeds), env_batch), repeats)
+        return dict(compile_s=compile_s, run_s=run_s, env_steps=seeds * total, updates=0)
 
     hp, ep = loop.batch_inputs(config, seeds)
     if kind == "pure":  # the README's way to reuse the trainer: defaults closed over, keys only
@@ -221,18 +217,13 @@ def run_one(
     t_lowered = time.perf_counter()
     compiled = lowered.compile()
     t_compiled = time.perf_counter()
-    times = []
-    for r in range(repeats):
-        keys = loop.seed_keys(r + 1, seeds)
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(keys, *args))
-        times.append(time.perf_counter() - t0)
+    run_s = median_seconds(lambda r: functools.partial(compiled, loop.seed_keys(r + 1, seeds), *args), repeats)
     updates = seeds * config.num_rows * config.updates_per_row
     return dict(
         compile_s=t_compiled - t_start,
         trace_s=t_lowered - t_start,
         xla_s=t_compiled - t_lowered,
-        run_s=statistics.median(times),
+        run_s=run_s,
         env_steps=seeds * total,
         updates=updates,
         useful_flops=useful_flops_per_step(config),
