@@ -6,6 +6,9 @@ see ``PINNED_COMPARE``): the parameters, metrics, evaluation and Q tables of
 ``jaxplan.train`` for three configs (the paper preset, the default preset with batched
 hyperparameters, a value iteration network on random maps), a ``jaxplan train`` run (its saved
 state and metrics, and its summary), and the numbers of ``compare.py --quick``'s results.json.
+The value iteration network's case was re-pinned when its Bellman steps became a fused scan
+(float rounding: the evaluation digest held); the plain steps behind the reference switch
+still reproduce the old digests bitwise (``random-vin-reference``).
 
 The digests hold for one JAX version on one kind of machine (XLA's code generation differs
 between releases and CPUs): elsewhere the tests skip, saying why.
@@ -89,6 +92,13 @@ PINNED = {
         "q_table": "f921e123f892bf134747b91d",
     },
     "random-vin": {
+        "state": "319680b78352e1cb81cb8b52",
+        "metrics": "d7581414a7483b8692fba8bd",
+        "evaluation": "5a49592d2db1461e0e07e382",
+        "q_table": "6cfc953bd1a4d1b18131f3f0",
+    },
+    # As pinned at a594b12, before the fused Bellman steps.
+    "random-vin-reference": {
         "state": "3ea26ec9f79b8b4c1bbfb71b",
         "metrics": "2de0013d57ed6af0725f4eb5",
         "evaluation": "5a49592d2db1461e0e07e382",
@@ -97,9 +107,29 @@ PINNED = {
 }
 
 
+@pytest.fixture
+def vin_reference(monkeypatch):
+    """The value iteration network's plain reference steps, for this test only."""
+    from jaxplan.agents.networks import VIN_REFERENCE_ENV
+    from jaxplan.training import loop, programs
+
+    def forget():  # the network is made (and the switch read) once per config, its programs kept
+        loop.parts.cache_clear()
+        programs.clear()
+
+    monkeypatch.setenv(VIN_REFERENCE_ENV, "1")
+    forget()
+    yield
+    forget()
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_train_reproduces_the_pinned_digests(name):
     assert result_digests(CASES[name]()) == PINNED[name]
+
+
+def test_the_vin_reference_switch_reproduces_the_old_program_bitwise(vin_reference):
+    assert result_digests(CASES["random-vin"]()) == PINNED["random-vin-reference"]
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:

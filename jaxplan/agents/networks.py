@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 
 import chex
@@ -12,8 +13,14 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from jaxplan.agents.value_iteration import value_iteration
+
 NUM_ACTIONS = 4
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
+# Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
+# a debugger and the bench (``reference_value_iteration``), read when a config's network is first
+# made (``training.loop.parts``), so set it before the process trains.
+VIN_REFERENCE_ENV = "JAXPLAN_VIN_REFERENCE"
 # Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
 # ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
 # both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
@@ -169,6 +176,17 @@ def vin_iterations(shape: tuple[int, int]) -> int:
     return shape[0] + shape[1] + 4
 
 
+def reference_value_iteration(from_r: chex.Array, weights: chex.Array, iterations: int) -> chex.Array:
+    """``value_iteration.value_iteration`` written plainly: ``iterations - 1`` unrolled steps of
+    ``q = from_r + neighbourhoods(max_c q) @ weights`` in (N, H, W, C) layout (from ``q = from_r``).
+    The same values up to float rounding, 2-3x slower on XLA:CPU; ``JAXPLAN_VIN_REFERENCE=1``
+    makes ``make_network`` use it (for a debugger, and the bench's on/off row)."""
+    q = from_r  # v = 0 at the first step
+    for _ in range(iterations - 1):
+        q = from_r + neighbourhoods(jnp.max(q, axis=-1, keepdims=True)) @ weights
+    return q
+
+
 class ValueIterationNetwork(nn.Module):
     """obs (..., H, W, 4) ``"grid"`` channels (wall, hazard, goal, agent) -> Q (..., 4).
 
@@ -180,6 +198,10 @@ class ValueIterationNetwork(nn.Module):
     read out: its ``q`` and its neighbourhood of ``[r, v]``, through ``hidden`` dense layers, to
     the Q head. Translation-equivariant up to the readout, so what it learns on one map is the
     same rule on every map (and the same parameters serve every map size).
+
+    The plan does not depend on where the agent is, so ``every_cell=True`` (the same parameters)
+    maps obs (..., H, W, 4) to Q (..., H, W, 4) for the agent at every cell from one plan: what
+    ``H * W`` calls with the agent moved would give, up to float rounding.
     """
 
     hidden: Sequence[int] = (64,)
@@ -188,6 +210,8 @@ class ValueIterationNetwork(nn.Module):
     channels: int = VIN_CHANNELS
     init_scheme: str = "default"
     num_actions: int = NUM_ACTIONS
+    reference: bool = False  # the plain unrolled Bellman steps (``reference_value_iteration``)
+    every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
 
     @nn.compact
     def __call__(self, obs: chex.Array) -> chex.Array:
@@ -212,16 +236,18 @@ class ValueIterationNetwork(nn.Module):
         discount = nn.sigmoid(self.param("transition_discount", nn.initializers.constant(2.0), (self.channels,)))
         weights = discount * nn.softmax(logits, axis=0)  # (9, channels), each column sums to gamma_c
 
-        def transition(v):  # (N, H, W, 1) -> q (N, H, W, channels)
-            return from_r + neighbourhoods(v) @ weights
-
-        q = from_r  # v = 0 at the first step
-        for _ in range((self.iterations or vin_iterations((h, w))) - 1):
-            q = transition(jnp.max(q, axis=-1, keepdims=True))
+        steps = self.iterations or vin_iterations((h, w))
+        if self.reference:
+            q = reference_value_iteration(from_r, weights, steps)
+        else:
+            q = value_iteration(from_r, weights, steps)
         v = jnp.max(q, axis=-1, keepdims=True)
         features = jnp.concatenate([q, neighbourhoods(jnp.concatenate([r, v], axis=-1))], axis=-1)
-        agent = x[..., 3:4]  # one-hot (N, H, W, 1)
-        y = jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+        if self.every_cell:  # the planning ignores the agent: one plan, read out at every cell
+            y = features.reshape((*batch_shape, h, w, features.shape[-1]))
+        else:
+            agent = x[..., 3:4]  # one-hot (N, H, W, 1)
+            y = jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
         return _q_head(y, self.hidden, self.dueling, self.num_actions, self.init_scheme)
 
 
@@ -241,5 +267,6 @@ def make_network(network: str, hidden: Sequence[int], dueling: bool, init: str, 
     if network == "table":
         return QTable()
     if network == "vin":
-        return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init)
+        reference = os.environ.get(VIN_REFERENCE_ENV, "") not in ("", "0")
+        return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init, reference=reference)
     return QNetwork(hidden=tuple(hidden), dueling=dueling, conv=network == "cnn", init_scheme=init, obs_rank=obs_rank)

@@ -16,6 +16,7 @@ the fraction of that rate they reach.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import math
@@ -32,8 +33,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxplan.agents.networks import VIN_REFERENCE_ENV
 from jaxplan.config import Config, preset
 from jaxplan.env import GridWorld, observation_shape
+from jaxplan.env.random_maps import random_map_shape
+from jaxplan.experiments.generalize_setup import Settings, training_config
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
@@ -42,11 +46,13 @@ from jaxplan.training.runtime import default_device_count, use_cpu_devices
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
+VIN = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (value iteration network)
 WORKLOADS = (
     # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core;
     # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
     # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
-    # cached (train, compiled from a warm persistent cache), env, loop, numpy, gemm, buffer1/4
+    # cached (train, compiled from a warm persistent cache), reference (train with the value
+    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
@@ -57,6 +63,9 @@ WORKLOADS = (
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
     (f"paper-5x5/{H64}/64", "train", H64, "paper-5x5", 64, 1),
+    # make generalize's default cell (2 seeds on one device; one metrics row of its default length)
+    (f"random-8x8/{VIN}/2", "train", VIN, "random-8x8", 2, 1),
+    (f"random-8x8/{VIN}/2/reference", "reference", VIN, "random-8x8", 2, 1),
     ("gemm/fp32/1", "gemm", "paper", "paper-5x5", 1, 1),
     *[(f"env-only/{n}", "env", "paper", "paper-5x5", n, 1) for n in (1, 64, 256, 1024)],
     *[(f"env-only/{n}/2dev", "env", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
@@ -116,6 +125,8 @@ def gemm_rate(size: int = 512, repeats: int = 5) -> dict:
 def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
     if preset_name == H64:
         return preset("dqn", "paper", map=map_name, hidden=(64, 64), **overrides)
+    if preset_name == VIN:
+        return dataclasses.replace(training_config("dqn", random_map_shape(map_name), Settings()), **overrides)
     return preset("dqn", preset_name, map=map_name, **overrides)
 
 
@@ -125,6 +136,9 @@ def run_one(
     """Time one workload in this process (called in a subprocess)."""
     devices = devices or default_device_count()
     use_cpu_devices(devices)  # before any JAX work
+    if kind == "reference":  # read when the network is made, below
+        os.environ[VIN_REFERENCE_ENV] = "1"
+        kind = "train"
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     overrides = {}
@@ -293,7 +307,7 @@ def main(argv=None) -> int:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
         r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        trainer = r["kind"] in ("train", "pure", "cached")
+        trainer = r["kind"] in ("train", "pure", "cached", "reference")
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
         if r.get("useful_flops"):
             r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9
