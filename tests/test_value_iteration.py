@@ -79,7 +79,7 @@ def test_fused_steps_compose_with_vmap_and_jit():
 
 def test_fused_steps_reject_bad_input():
     from_r, weights = _inputs(0, (1, 3, 3, 2))
-    with pytest.raises(ValueError, match="iterations=0"):
+    with pytest.raises(ValueError, match="iterations: 0; rule: at least 1"):
         value_iteration(from_r, weights, 0)
     with pytest.raises(AssertionError):
         value_iteration(from_r, weights[:, :1], 3)

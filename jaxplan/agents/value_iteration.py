@@ -14,7 +14,11 @@ W, C) layout the value map (N, H, W, 1) has a length-1 innermost axis and every 
 neighbourhood concatenation, a 9-term dot and a max handed to YNNPACK, each its own kernel,
 unrolled ``iterations`` times. Here a step is one ``scan`` body in (N, C, H, W) layout (the
 map's width innermost): the max is an elementwise chain over the channels and the transition a
-fused loop of multiply-adds.
+fused loop of multiply-adds. The backward pass is written out too (``custom_vjp``): JAX's own
+transpose of the scan ran nine reductions and nine pads per step for the weight gradient and no
+faster than the unrolled version; here the weight gradient is one contraction over all steps.
+Measured in the trainer (``make bench``'s ``random-8x8/generalize-dqn`` rows): 1.9-2.0x the env
+steps/s of the plain steps, ``networks.reference_value_iteration``.
 """
 
 from __future__ import annotations
@@ -113,7 +117,7 @@ def value_iteration(from_r: chex.Array, weights: chex.Array, iterations: int) ->
     chex.assert_rank(from_r, 4)
     chex.assert_shape(weights, (NEIGHBOURS, from_r.shape[-1]))
     if iterations < 1:
-        raise ValueError(f"iterations={iterations}: need at least 1")
+        raise ValueError(f"iterations: {iterations}; rule: at least 1 (the first step is q_0 = from_r)")
     if iterations == 1:
         return from_r
     return _iterate(from_r.transpose(0, 3, 1, 2), weights, iterations - 1).transpose(0, 2, 3, 1)
