@@ -55,10 +55,10 @@ def _shifted(v: chex.Array) -> list[chex.Array]:
     return [p[..., i : i + h, j : j + w] for i in range(3) for j in range(3)]
 
 
-def _step(from_r: chex.Array, weights: chex.Array, q: chex.Array) -> chex.Array:
-    """One Bellman step in channels-first layout: q (N, C, H, W) -> (N, C, H, W), a fused loop of
-    multiply-adds ``from_r + sum_k weights[k, c] * shifted_k(max_c q)``."""
-    shifted = _shifted(channel_max(q))
+def _step(from_r: chex.Array, weights: chex.Array, v: chex.Array) -> chex.Array:
+    """One Bellman step in channels-first layout from v = max_c q (N, H, W) to q (N, C, H, W), a
+    fused loop of multiply-adds ``from_r + sum_k weights[k, c] * shifted_k(v)``."""
+    shifted = _shifted(v)
     total = weights[0][:, None, None] * shifted[0][:, None]
     for k in range(1, NEIGHBOURS):
         total = total + weights[k][:, None, None] * shifted[k][:, None]
@@ -68,7 +68,7 @@ def _step(from_r: chex.Array, weights: chex.Array, q: chex.Array) -> chex.Array:
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _iterate(from_r: chex.Array, weights: chex.Array, steps: int) -> chex.Array:
     """``steps`` Bellman steps from ``q_0 = from_r`` (N, C, H, W)."""
-    q, _ = jax.lax.scan(lambda q, _: (_step(from_r, weights, q), None), from_r, None, length=steps)
+    q, _ = jax.lax.scan(lambda q, _: (_step(from_r, weights, channel_max(q)), None), from_r, None, length=steps)
     return q
 
 
@@ -77,7 +77,7 @@ def _iterate_fwd(from_r, weights, steps):
         v = channel_max(q)
         at_max = (q == v[:, None]).astype(q.dtype)
         share = at_max / _channel_sum(at_max)[:, None]  # jnp.max's gradient: ties share equally
-        return _step(from_r, weights, q), (v, share)
+        return _step(from_r, weights, v), (v, share)
 
     q, (vs, shares) = jax.lax.scan(body, from_r, None, length=steps)  # of q_0 .. q_{steps - 1}
     return q, (weights, vs, shares)

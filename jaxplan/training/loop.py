@@ -141,11 +141,11 @@ def batch_inputs(config: Config, seeds: int, hparams=None, env_params=None) -> t
 
 def q_values(config: Config, params, env_params: EnvParams) -> chex.Array:
     """Q at every cell of one map: (H, W, 4)."""
-    h, w = env_params.cells.shape
     network = parts(config).network
     if config.network == "vin":  # one plan of the map, read out at every cell
         obs = observe(config.obs_mode, jnp.zeros((2,), jnp.int32), env_params)
         return network.clone(every_cell=True).apply(params, obs)
+    h, w = env_params.cells.shape
     rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
     pos = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
     obs = jax.vmap(lambda p: observe(config.obs_mode, p, env_params))(pos)
