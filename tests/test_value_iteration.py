@@ -113,3 +113,45 @@ def test_the_reference_switch_is_read_when_the_network_is_made(monkeypatch):
     params = net.init(KEY, obs[0])
     fused = net.clone(reference=False).apply(params, obs)
     np.testing.assert_allclose(net.apply(params, obs), fused, rtol=1e-5, atol=1e-6)
+
+
+def _with_agent(maps, cells):
+    """maps (N, H, W, 4) with the agent channel set to one-hot ``cells`` (N,) (row-major)."""
+    n, h, w, _ = maps.shape
+    agent = jax.nn.one_hot(cells, h * w).reshape(n, h, w, 1)
+    return jnp.concatenate([maps[..., :3], agent], axis=-1)
+
+
+@pytest.mark.parametrize("dueling", [False, True])
+@pytest.mark.parametrize("network", ["vin", "mlp"])
+def test_q_pair_is_two_calls_in_value_and_in_the_first_ones_gradient(network, dueling):
+    """One plan for a transition's two observations: the same Q bitwise and the same gradient
+    through the first as two calls (the loss stops the second's)."""
+    maps = _grid_obs(KEY, 6, (5, 6))
+    obs = _with_agent(maps, jnp.arange(6) * 4)
+    other = _with_agent(maps, jnp.arange(6) * 5 + 1)
+    net = make_network(network, (8,), dueling, "default", obs_rank=3)
+    params = net.init(jax.random.key(3), obs[:1])
+    pair = jax.jit(lambda p: networks.q_pair(net, p, obs, other))(params)
+    two = jax.jit(lambda p: (net.apply(p, obs), net.apply(p, other)))(params)
+    for got, want in zip(pair, two, strict=True):
+        np.testing.assert_array_equal(got, want)
+
+    def loss(p, pair_fn):
+        q, q_other = pair_fn(p)
+        return jnp.sum(q**2 + q * jax.lax.stop_gradient(q_other))
+
+    g_pair = jax.jit(jax.grad(lambda p: loss(p, lambda p: networks.q_pair(net, p, obs, other))))(params)
+    g_two = jax.jit(jax.grad(lambda p: loss(p, lambda p: (net.apply(p, obs), net.apply(p, other)))))(params)
+    jax.tree.map(np.testing.assert_array_equal, g_pair, g_two)
+
+
+def test_q_pair_reads_only_the_agent_channel_of_the_other_observation():
+    maps = _grid_obs(KEY, 2, (5, 5))
+    obs, other = _with_agent(maps, jnp.array([0, 7])), _with_agent(maps, jnp.array([3, 12]))
+    net = ValueIterationNetwork(hidden=(8,))
+    params = net.init(KEY, obs)
+    scrambled = other.at[..., :3].set(1.0 - other[..., :3])  # other maps: ignored, the plan is obs's
+    np.testing.assert_array_equal(net.apply(params, obs, other)[1], net.apply(params, obs, scrambled)[1])
+    with pytest.raises(AssertionError):
+        net.apply(params, obs, other[:1])

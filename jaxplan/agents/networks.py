@@ -118,18 +118,33 @@ def _initializers(init: str):
     return _flat_lecun_normal, nn.initializers.zeros
 
 
-def _q_head(x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str) -> chex.Array:
-    """features (..., F) -> Q (..., num_actions): ReLU ``hidden`` dense layers, then a plain Q
-    layer ("q") or the dueling head ("value", "advantage"). Called from a module's compact
-    ``__call__``, so the layers are that module's submodules (Dense_0, ..., q)."""
+def _q_heads(inputs: Sequence[chex.Array], hidden: Sequence[int], dueling: bool, num_actions: int, init: str):
+    """features (..., F) -> Q (..., num_actions) for each of ``inputs``, through one set of layers:
+    ReLU ``hidden`` dense layers, then a plain Q layer ("q") or the dueling head ("value",
+    "advantage"). Called from a module's compact ``__call__``, so the layers are that module's
+    submodules (Dense_0, ..., q)."""
     kernel_init, bias_init = _initializers(init)
-    for width in hidden:
-        x = nn.relu(_dense(width, kernel_init, bias_init)(x))
-    if not dueling:
-        return _dense(num_actions, kernel_init, bias_init, name="q")(x)
-    value = _dense(1, kernel_init, bias_init, name="value")(x)
-    advantage = _dense(num_actions, kernel_init, bias_init, name="advantage")(x)
-    return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+    layers = [_dense(width, kernel_init, bias_init) for width in hidden]
+    if dueling:
+        value = _dense(1, kernel_init, bias_init, name="value")
+        advantage = _dense(num_actions, kernel_init, bias_init, name="advantage")
+    else:
+        q = _dense(num_actions, kernel_init, bias_init, name="q")
+
+    def head(x):
+        for layer in layers:
+            x = nn.relu(layer(x))
+        if not dueling:
+            return q(x)
+        a = advantage(x)
+        return value(x) + a - jnp.mean(a, axis=-1, keepdims=True)
+
+    return [head(x) for x in inputs]
+
+
+def _q_head(x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str) -> chex.Array:
+    """features (..., F) -> Q (..., num_actions): ``_q_heads`` of one input."""
+    return _q_heads([x], hidden, dueling, num_actions, init)[0]
 
 
 class QNetwork(nn.Module):
@@ -214,7 +229,9 @@ class ValueIterationNetwork(nn.Module):
     every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
 
     @nn.compact
-    def __call__(self, obs: chex.Array) -> chex.Array:
+    def __call__(self, obs: chex.Array, other: chex.Array | None = None):
+        """Q (..., 4) at obs; with ``other`` (obs of the same shape on the same maps, the agent
+        elsewhere), the pair ``(Q(obs), Q(other))`` from one plan (other's map channels unread)."""
         kernel_init, bias_init = _initializers(self.init_scheme)
         batch_shape, (h, w, _) = obs.shape[:-3], obs.shape[-3:]
         x = obs.reshape((-1, h, w, obs.shape[-1]))
@@ -245,10 +262,28 @@ class ValueIterationNetwork(nn.Module):
         features = jnp.concatenate([q, neighbourhoods(jnp.concatenate([r, v], axis=-1))], axis=-1)
         if self.every_cell:  # the planning ignores the agent: one plan, read out at every cell
             y = features.reshape((*batch_shape, h, w, features.shape[-1]))
-        else:
-            agent = x[..., 3:4]  # one-hot (N, H, W, 1)
-            y = jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
-        return _q_head(y, self.hidden, self.dueling, self.num_actions, self.init_scheme)
+            return _q_head(y, self.hidden, self.dueling, self.num_actions, self.init_scheme)
+
+        def read_out(agent_obs):  # the features at the agent's cell (one-hot channel 3): (..., F)
+            agent = agent_obs.reshape(x.shape)[..., 3:4]
+            return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+
+        if other is None:
+            return _q_head(read_out(obs), self.hidden, self.dueling, self.num_actions, self.init_scheme)
+        chex.assert_equal_shape([obs, other])
+        q, q_other = _q_heads(
+            [read_out(obs), read_out(other)], self.hidden, self.dueling, self.num_actions, self.init_scheme
+        )
+        return q, q_other
+
+
+def q_pair(network: nn.Module, params, obs: chex.Array, other: chex.Array) -> tuple[chex.Array, chex.Array]:
+    """``(Q(obs), Q(other))``, each (..., 4), for ``other`` on the same maps as ``obs`` (a
+    transition's next observation): one plan for both where the network plans (the value
+    iteration network's plan ignores the agent), else two calls."""
+    if isinstance(network, ValueIterationNetwork) and not network.every_cell:
+        return network.apply(params, obs, other)
+    return network.apply(params, obs), network.apply(params, other)
 
 
 class QTable(nn.Module):

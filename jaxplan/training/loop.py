@@ -28,7 +28,7 @@ import optax
 
 from jaxplan import planning
 from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import NUM_ACTIONS, make_network
+from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
@@ -210,9 +210,9 @@ def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
 def loss(config: Config, params, target_params, batch: Transition, hparams: HyperParams) -> chex.Array:
     """Mean TD loss of a batch (B leading) under the DQN or Double DQN target."""
     network = parts(config).network
-    q_tm1 = network.apply(params, batch.obs)  # (B, 4)
+    q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs)  # (B, 4) each, next_obs on obs's maps
+    q_t_online = jax.lax.stop_gradient(q_t_online)
     q_t_target = network.apply(target_params, batch.next_obs)  # (B, 4)
-    q_t_online = jax.lax.stop_gradient(network.apply(params, batch.next_obs))  # (B, 4)
     discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
     # The barrier keeps XLA from folding a constant ``double`` (``make_train``'s defaults closed
     # over): with the select folded away, XLA:CPU fused the ``paper`` trainer into a program
