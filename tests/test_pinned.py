@@ -6,8 +6,9 @@ see ``PINNED_COMPARE``): the parameters, metrics, evaluation and Q tables of
 ``jaxplan.train`` for three configs (the paper preset, the default preset with batched
 hyperparameters, a value iteration network on random maps), a ``jaxplan train`` run (its saved
 state and metrics, and its summary), and the numbers of ``compare.py --quick``'s results.json.
-The value iteration network's case was re-pinned when its Bellman steps became a fused scan
-(float rounding: the evaluation digest held); the plain steps behind the reference switch
+The value iteration network's case was re-pinned when its Bellman steps became a fused scan,
+and again when their backward pass was rewritten (float rounding both times: the evaluation
+digest held); the plain steps behind the reference switch
 still reproduce the old digests bitwise (``random-vin-reference``).
 
 The digests hold for one JAX version on one kind of machine (XLA's code generation differs
@@ -91,11 +92,13 @@ PINNED = {
         "evaluation": "3e127ec1e564b1423efe4287",
         "q_table": "f921e123f892bf134747b91d",
     },
+    # Re-pinned when the Bellman steps' backward pass became a scan of plain dots in (C, N, H, W)
+    # layout: the weight gradient is summed per step (float rounding), the forward is bitwise as before.
     "random-vin": {
-        "state": "319680b78352e1cb81cb8b52",
-        "metrics": "d7581414a7483b8692fba8bd",
+        "state": "caaf5aeca103c72ed2748c33",
+        "metrics": "6e1efbc4159c16966fbeec76",
         "evaluation": "5a49592d2db1461e0e07e382",
-        "q_table": "6cfc953bd1a4d1b18131f3f0",
+        "q_table": "61bf8b950f6ce9a7e0006c24",
     },
     # As pinned at a594b12, before the fused Bellman steps.
     "random-vin-reference": {

@@ -12,13 +12,22 @@ rounding, with the same gradient (ties of the max share it equally, as ``jnp.max
 Why it is written out, measured on XLA:CPU (8x8 maps, 20 steps, 2-core CPU): iterated in (N, H,
 W, C) layout the value map (N, H, W, 1) has a length-1 innermost axis and every step is a
 neighbourhood concatenation, a 9-term dot and a max handed to YNNPACK, each its own kernel,
-unrolled ``iterations`` times. Here a step is one ``scan`` body in (N, C, H, W) layout (the
-map's width innermost): the max is an elementwise chain over the channels and the transition a
-fused loop of multiply-adds. The backward pass is written out too (``custom_vjp``): JAX's own
-transpose of the scan ran nine reductions and nine pads per step for the weight gradient and no
-faster than the unrolled version; here the weight gradient is one contraction over all steps.
-Measured in the trainer (``make bench``'s ``random-8x8/generalize-dqn`` rows): 1.9-2.0x the env
-steps/s of the plain steps, ``networks.reference_value_iteration``.
+unrolled ``iterations`` times. Here a step is one ``scan`` body in (C, N, H, W) layout (the
+map's width innermost, each channel one contiguous block): the max is an elementwise chain over
+the channels and the transition a fused loop of multiply-adds. The backward pass is written out
+too (``custom_vjp``), as a reverse scan:
+
+- it carries ``dL/dv`` (N, H, W), not ``dL/dq``: XLA fused the 9-term sum that makes ``dL/dv``
+  into its product with the tie shares, once per channel (the largest kernel of the gradient);
+- both of its contractions are plain dots, with no transpose in (C, N, H, W) layout: the 9
+  neighbours' ``sum_c weights[k, c] dL/dq_c``, and the step's term of the weight gradient
+  (JAX's own transpose of the scan ran nine reductions and nine pads per step);
+- the forward pass keeps, per step, the value before it and the max's tie mask as booleans.
+
+Measured on this CPU: the gradient of 20 steps on 2 seeds x 32 maps of 8x8 in 9.0 ms against
+22 ms for the first fused version ((N, C, H, W), the 9-term sum fused per channel, one weight
+contraction after the scan); in the trainer see ``make bench``'s ``random-8x8/generalize-dqn``
+rows (the plain steps, ``networks.reference_value_iteration``, behind ``JAXPLAN_VIN_REFERENCE``).
 """
 
 from __future__ import annotations
@@ -33,18 +42,18 @@ NEIGHBOURS = 9  # the 3x3 neighbourhood, row-major: k = 3 * (di + 1) + (dj + 1)
 
 
 def _channel_sum(x: chex.Array) -> chex.Array:
-    """x (N, C, H, W) -> sum over C (N, H, W), in channel order (elementwise adds, no reduction)."""
-    total = x[:, 0]
-    for c in range(1, x.shape[1]):
-        total = total + x[:, c]
+    """x (C, ...) -> sum over C (...), in channel order (elementwise adds, no reduction)."""
+    total = x[0]
+    for c in range(1, x.shape[0]):
+        total = total + x[c]
     return total
 
 
 def channel_max(q: chex.Array) -> chex.Array:
-    """q (N, C, H, W) -> max over C (N, H, W), as a chain of elementwise maxima (no reduction kernel)."""
-    v = q[:, 0]
-    for c in range(1, q.shape[1]):
-        v = jnp.maximum(v, q[:, c])
+    """q (C, ...) -> max over C (...), as a chain of elementwise maxima (no reduction kernel)."""
+    v = q[0]
+    for c in range(1, q.shape[0]):
+        v = jnp.maximum(v, q[c])
     return v
 
 
@@ -56,52 +65,69 @@ def _shifted(v: chex.Array) -> list[chex.Array]:
 
 
 def _step(from_r: chex.Array, weights: chex.Array, v: chex.Array) -> chex.Array:
-    """One Bellman step in channels-first layout from v = max_c q (N, H, W) to q (N, C, H, W), a
-    fused loop of multiply-adds ``from_r + sum_k weights[k, c] * shifted_k(v)``."""
+    """One Bellman step from v = max_c q (N, H, W) to q (C, N, H, W), a fused loop of
+    multiply-adds ``from_r + sum_k weights[k, c] * shifted_k(v)``."""
     shifted = _shifted(v)
-    total = weights[0][:, None, None] * shifted[0][:, None]
+    total = weights[0][:, None, None, None] * shifted[0][None]
     for k in range(1, NEIGHBOURS):
-        total = total + weights[k][:, None, None] * shifted[k][:, None]
+        total = total + weights[k][:, None, None, None] * shifted[k][None]
     return from_r + total
+
+
+def _to_value(weights: chex.Array, g: chex.Array) -> chex.Array:
+    """The step's transpose: ``g = dL/dq_t`` (C, N, H, W) -> ``dL/dv_{t-1}`` (N, H, W), the
+    sum over neighbours k of ``sum_c weights[k, c] g_c`` moved back by the offset k."""
+    h, w = g.shape[-2:]
+    per_k = jnp.einsum("kc,cx->kx", weights, g.reshape(g.shape[0], -1)).reshape(NEIGHBOURS, *g.shape[1:])
+    per_k = jnp.pad(per_k, ((0, 0), (0, 0), (1, 1), (1, 1)))
+    d_v = per_k[0, :, 2 : 2 + h, 2 : 2 + w]
+    for k in range(1, NEIGHBOURS):
+        i, j = divmod(k, 3)
+        d_v = d_v + per_k[k, :, 2 - i : 2 - i + h, 2 - j : 2 - j + w]
+    return d_v
+
+
+def _weight_term(g: chex.Array, v_before: chex.Array) -> chex.Array:
+    """A step's share of ``dL/dweights`` (9, C): ``sum_{n,h,w} g[c] * shifted_k(v_before)``."""
+    shifted = jnp.stack(_shifted(v_before)).reshape(NEIGHBOURS, -1)
+    return jnp.einsum("cx,kx->kc", g.reshape(g.shape[0], -1), shifted)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _iterate(from_r: chex.Array, weights: chex.Array, steps: int) -> chex.Array:
-    """``steps`` Bellman steps from ``q_0 = from_r`` (N, C, H, W)."""
+    """``steps`` Bellman steps from ``q_0 = from_r`` (C, N, H, W)."""
     q, _ = jax.lax.scan(lambda q, _: (_step(from_r, weights, channel_max(q)), None), from_r, None, length=steps)
     return q
 
 
 def _iterate_fwd(from_r, weights, steps):
-    def body(q, _):
+    def body(carry, _):
+        q, v_before = carry
         v = channel_max(q)
-        at_max = (q == v[:, None]).astype(q.dtype)
-        share = at_max / _channel_sum(at_max)[:, None]  # jnp.max's gradient: ties share equally
-        return _step(from_r, weights, v), (v, share)
+        return (_step(from_r, weights, v), v), (v_before, q == v[None])
 
-    q, (vs, shares) = jax.lax.scan(body, from_r, None, length=steps)  # of q_0 .. q_{steps - 1}
-    return q, (weights, vs, shares)
+    v_none = jnp.zeros_like(from_r[0])  # "v_{-1}": q_0 = from_r is a step from v = 0
+    (q, v_last), (vs_before, at_max) = jax.lax.scan(body, (from_r, v_none), None, length=steps)
+    return q, (weights, v_last, vs_before, at_max)  # per step i < steps: v_{i-1}, q_i == v_i
 
 
 def _iterate_bwd(steps, residuals, g):
-    """Back through the steps, last first: ``g = dL/dq_t`` to ``dL/dq_{t-1}`` through the
-    transition and the max; ``dL/dfrom_r`` is the sum of every ``g``, ``dL/dweights`` one
-    contraction over all steps after the scan."""
-    weights, vs, shares = residuals
-    h, w = g.shape[-2:]
+    """Back through the steps, last first. ``g = dL/dq_steps`` gives the last step's terms; then
+    for i = steps - 1 .. 0, ``dL/dq_i = dL/dv_i * share_i`` (the max's tie shares), which adds to
+    ``dL/dfrom_r`` (every ``q_i`` adds ``from_r``), to ``dL/dweights`` and gives ``dL/dv_{i-1}``
+    (the step from ``v_{-1} = 0`` adds nothing)."""
+    weights, v_last, vs_before, at_max = residuals
 
-    def body(carry, share):
-        g, d_from_r = carry
-        per_k = jnp.pad(jnp.einsum("kc,nchw->knhw", weights, g), ((0, 0), (0, 0), (1, 1), (1, 1)))
-        d_v = per_k[0, :, 2 : 2 + h, 2 : 2 + w]  # sum_k (sum_c weights[k, c] g) at the offset -(di_k, dj_k)
-        for k in range(1, NEIGHBOURS):
-            i, j = divmod(k, 3)
-            d_v = d_v + per_k[k, :, 2 - i : 2 - i + h, 2 - j : 2 - j + w]
-        return (d_v[:, None] * share, d_from_r + g), g
+    def body(carry, xs):
+        d_v, d_from_r, d_weights = carry
+        v_before, ties = xs
+        share = ties.astype(d_v.dtype)
+        g = d_v[None] * (share / _channel_sum(share)[None])  # jnp.max's gradient: ties share equally
+        return (_to_value(weights, g), d_from_r + g, d_weights + _weight_term(g, v_before)), None
 
-    (g_0, d_from_r), gs = jax.lax.scan(body, (g, jnp.zeros_like(g)), shares, reverse=True)
-    d_weights = jnp.einsum("tnchw,ktnhw->kc", gs, jnp.stack(_shifted(vs)))
-    return d_from_r + g_0, d_weights
+    carry = (_to_value(weights, g), g, _weight_term(g, v_last))
+    (_, d_from_r, d_weights), _ = jax.lax.scan(body, carry, (vs_before, at_max), reverse=True)
+    return d_from_r, d_weights
 
 
 _iterate.defvjp(_iterate_fwd, _iterate_bwd)
@@ -120,4 +146,4 @@ def value_iteration(from_r: chex.Array, weights: chex.Array, iterations: int) ->
         raise ValueError(f"iterations: {iterations}; rule: at least 1 (the first step is q_0 = from_r)")
     if iterations == 1:
         return from_r
-    return _iterate(from_r.transpose(0, 3, 1, 2), weights, iterations - 1).transpose(0, 2, 3, 1)
+    return _iterate(from_r.transpose(3, 0, 1, 2), weights, iterations - 1).transpose(1, 2, 3, 0)

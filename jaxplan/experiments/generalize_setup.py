@@ -42,7 +42,9 @@ TARGET_RATIO = 1.10
 #   one seed of two at 0.02 (its initial kernel amplified V over the steps; lr 3e-4 or batch 128
 #   did not save it). An MLP on the flattened grid is ~30x cheaper per update but learns nothing
 #   on 8x8 (0.03-0.05 after 2M steps; the untrained network scores ~0.05, a random walk 0.17).
-#   On XLA:CPU the update dominates (VIN, 2 seeds: 16.8 ms per update vs 0.12 ms per env step),
+#   On XLA:CPU the update dominates (VIN, 8x8, 2 seeds, after the fused steps: 18.5 ms per update
+#   vs 0.22 ms per env step, so 3.5 ms of acting in each 16-step cycle; split by timing rows at
+#   train_freq 16 and 64),
 #   and a 3x3 convolution is run as a dense layer on each cell's neighbourhood (faster here).
 # - exploration matters most: epsilon annealed over the whole run to 0.2 (MLP, 5x5, 200k steps:
 #   0.72-0.78) against over the first sixth to 0.05 (0.32); discount 0.8 beats 0.9 (0.40-0.44
