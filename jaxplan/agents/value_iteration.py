@@ -24,9 +24,10 @@ too (``custom_vjp``), as a reverse scan:
   (JAX's own transpose of the scan ran nine reductions and nine pads per step);
 - the forward pass keeps, per step, the value before it and the max's tie mask as booleans.
 
-Measured on this CPU: the gradient of 20 steps on 2 seeds x 32 maps of 8x8 in 9.0 ms against
-22 ms for the first fused version ((N, C, H, W), the 9-term sum fused per channel, one weight
-contraction after the scan); in the trainer see ``make bench``'s ``random-8x8/generalize-dqn``
+Measured on this CPU (jit of vmap over 2 seeds, 32 maps of 8x8 each, 20 steps, medians of 15
+calls, alternated): the gradient in 9-10 ms against 13.5-15 ms for the first fused version
+((N, C, H, W), the 9-term sum fused per channel, one weight contraction after the scan), the
+forward pass unchanged at 2.5-3 ms; in the trainer see ``make bench``'s ``random-8x8/generalize-dqn``
 rows (the plain steps, ``networks.reference_value_iteration``, behind ``JAXPLAN_VIN_REFERENCE``).
 """
 
