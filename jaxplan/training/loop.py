@@ -208,7 +208,9 @@ def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
 
 
 def loss(config: Config, params, target_params, batch: Transition, hparams: HyperParams) -> chex.Array:
-    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target."""
+    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target. Each
+    ``next_obs`` must be on its ``obs``'s map, as every env transition is (``final_observation``
+    comes before the auto-reset): a planning network plans that map once for both."""
     network = parts(config).network
     q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs)  # (B, 4) each, next_obs on obs's maps
     q_t_online = jax.lax.stop_gradient(q_t_online)
