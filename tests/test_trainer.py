@@ -485,3 +485,19 @@ def test_exploring_starts_reach_cells_that_no_walk_from_the_start_can(keys):
 def test_exploring_starts_are_for_fixed_maps_only():
     with pytest.raises(ValueError, match="exploring_starts: true on random maps"):
         preset("dqn", "default", map="random-5x5", obs_mode="grid", network="cnn", exploring_starts=True)
+
+
+def test_every_stored_transition_has_its_next_obs_on_its_obs_map():
+    """What ``networks.q_pair`` relies on (one plan per transition): on random maps, where every
+    episode has a new map, each transition's next observation (before the auto-reset) shows the
+    same walls, hazards and goal as its observation, while episodes change maps between them."""
+    config = preset(
+        "dqn", "default", map="random-5x5", obs_mode="grid", network="vin", hidden=(8,), max_steps=6
+    ).replace(learning_starts=300, batch_size=32, total_steps=300 + 100, log_every=100, train_freq=4)
+    state = jax.jit(functools.partial(loop.init, config))(jax.random.key(3))
+    data = jax.tree.map(np.asarray, state.buffer.data)
+    obs, next_obs = data.obs[: config.learning_starts], data.next_obs[: config.learning_starts]
+    np.testing.assert_array_equal(obs[..., :3], next_obs[..., :3])
+    moved = np.any(obs[..., 3] != next_obs[..., 3], axis=(1, 2)).mean()
+    new_map = np.any(obs[1:, ..., :3] != obs[:-1, ..., :3], axis=(1, 2, 3)).sum()
+    assert moved > 0.3 and new_map >= 20, (moved, new_map)  # agents moved, and episodes changed maps
