@@ -47,10 +47,10 @@ def test_setup_jax_keeps_a_running_jax_as_it_is(tmp_path):
 
 FRESH = """
     import jax, os
-    from jaxplan.training import runtime
+    from jaxplan.training import exported, runtime
     devices = runtime.setup_jax()
     print(len(devices), jax.device_count(), jax.config.jax_compilation_cache_dir,
-          jax.config.jax_persistent_cache_min_compile_time_secs)
+          jax.config.jax_persistent_cache_min_compile_time_secs, exported.store())
 """
 
 
@@ -61,7 +61,7 @@ def test_setup_jax_in_a_fresh_process_splits_the_cpu_and_turns_the_cache_on(tmp_
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     n = os.cpu_count() or 1
-    assert proc.stdout.split() == [str(n), str(n), str(tmp_path / "cache"), "0.0"]
+    assert proc.stdout.split() == [str(n), str(n), str(tmp_path / "cache"), "0.0", str(tmp_path / "cache" / "exported")]
 
 
 def test_cli_train_reports_a_bad_device_variable_before_any_work(monkeypatch, tmp_path, capsys):

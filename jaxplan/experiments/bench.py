@@ -38,11 +38,12 @@ from jaxplan.config import Config, preset
 from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
-from jaxplan.training import loop
+from jaxplan.training import exported, loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
-from jaxplan.training.runtime import default_device_count, use_cpu_devices
+from jaxplan.training.runtime import EXPORTED_SUBDIR, default_device_count, use_cpu_devices
 
+NAME_WIDTH = 37  # characters of the workload column (the longest name)
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
@@ -51,11 +52,13 @@ WORKLOADS = (
     # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core;
     # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
     # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
-    # cached (train, compiled from a warm persistent cache), reference (train with the value
+    # cached (train, compiled from a warm persistent cache), stored (cached, and traced programs
+    # kept too: ``training.exported``, what the entry points do), reference (train with the value
     # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/cache-warm-stored", "stored", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/auto", "train", "paper", "paper-5x5", 256, AUTO),
     *[(f"paper-5x5/paper/{n}/2dev", "train", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
@@ -139,6 +142,8 @@ def run_one(
     if kind == "reference":  # read when the network is made, below
         os.environ[VIN_REFERENCE_ENV] = "1"
         kind = "train"
+    if kind == "stored":  # beside the persistent cache, as runtime.use_compilation_cache puts it
+        exported.use_store(os.path.join(os.environ["JAX_COMPILATION_CACHE_DIR"], EXPORTED_SUBDIR))
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     overrides = {}
@@ -281,7 +286,7 @@ def main(argv=None) -> int:
         cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices), prng]
         env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
         with tempfile.TemporaryDirectory() as cache:
-            if kind == "cached":  # a first process fills a fresh persistent cache; the second is timed
+            if kind in ("cached", "stored"):  # a first process fills a fresh persistent cache; the second is timed
                 env |= {"JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
                 subprocess.run(cmd, capture_output=True, text=True, env=env)
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -294,9 +299,10 @@ def main(argv=None) -> int:
         row["updates_per_s"] = row["updates"] / row["run_s"]
         rows.append(row)
         if kind == "gemm":
-            print(f"  {name:26s} {row['jax_gflops']:>14,.1f} GFLOP/s (numpy {row['numpy_gflops']:.1f})", flush=True)
+            rate = f"{row['jax_gflops']:>14,.1f} GFLOP/s (numpy {row['numpy_gflops']:.1f})"
+            print(f"  {name:{NAME_WIDTH}s} {rate}", flush=True)
         else:
-            print(f"  {name:26s} {row['steps_per_s']:>14,.0f} steps/s", flush=True)
+            print(f"  {name:{NAME_WIDTH}s} {row['steps_per_s']:>14,.0f} steps/s", flush=True)
 
     base = next((r for r in rows if r["kind"] == "loop"), None)
     numpy_base = next((r for r in rows if r["kind"] == "numpy"), None)
@@ -307,7 +313,7 @@ def main(argv=None) -> int:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
         r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        trainer = r["kind"] in ("train", "pure", "cached", "reference")
+        trainer = r["kind"] in ("train", "pure", "cached", "stored", "reference")
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
         if r.get("useful_flops"):
             r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9
@@ -328,7 +334,8 @@ def main(argv=None) -> int:
         "repeats": args.repeats,
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    header = f"{'workload':30s} {'compile s':>9s} {'trace s':>7s} {'run s':>8s} {'steps/s':>13s} {'updates/s':>11s}"
+    header = f"{'workload':{NAME_WIDTH}s} {'compile s':>9s} {'trace s':>7s} {'run s':>8s}"
+    header += f" {'steps/s':>13s} {'updates/s':>11s}"
     header += f" {'RSS MB':>8s} {'x loop':>8s} {'x numpy':>8s} {'of env':>7s} {'GFLOP/s':>8s} {'of gemm':>7s}"
     print(header)
 
@@ -337,13 +344,13 @@ def main(argv=None) -> int:
 
     for r in rows:
         if r["kind"] == "gemm":
-            print(f"{r['name']:30s} {'':>9s} {'':>7s} {'':>8s} {'':>13s} {'':>11s} {r['peak_rss_mb']:8.0f}"
+            print(f"{r['name']:{NAME_WIDTH}s} {'':>9s} {'':>7s} {'':>8s} {'':>13s} {'':>11s} {r['peak_rss_mb']:8.0f}"
                   f" {'':>8s} {'':>8s} {'':>7s} {r['jax_gflops']:8.1f}")  # fmt: skip
             continue
         frac_env = r["frac_env_ceiling"] and 100 * r["frac_env_ceiling"]
         frac_gemm = r.get("frac_gemm") and 100 * r["frac_gemm"]
         print(
-            f"{r['name']:30s} {r['compile_s']:9.2f} {cell(r.get('trace_s'), '7.2f', 7)} {r['run_s']:8.3f}"
+            f"{r['name']:{NAME_WIDTH}s} {r['compile_s']:9.2f} {cell(r.get('trace_s'), '7.2f', 7)} {r['run_s']:8.3f}"
             f" {r['steps_per_s']:13,.0f} {r['updates_per_s']:11,.0f} {r['peak_rss_mb']:8.0f}"
             f" {cell(r['x_baseline'], '8.1f', 8)} {cell(r['x_numpy'], '8.1f', 8)} {cell(frac_env, '6.1f', 6)}"
             f"{'%' if frac_env else ' '} {cell(r.get('useful_gflops'), '8.2f', 8)}"

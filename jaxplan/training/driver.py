@@ -22,6 +22,8 @@ first row where every seed is solved; the rule only reads the rows, it never cha
 
 Compiled programs live in the one bounded cache (``programs.program``), keyed by the config's
 static key, the program's kind and the devices: configs that differ only in traced fields share them.
+Each is an ``exported.ExportedProgram``: with the store on (the entry points' default) its traced
+form is kept on disk, so a later process skips tracing; the outputs are bitwise the same.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from jaxplan import planning
 from jaxplan.config import Config, HyperParams
 from jaxplan.training import checkpoint as ckpt
 from jaxplan.training import loop, outcome
+from jaxplan.training.exported import ExportedProgram
 from jaxplan.training.loggers import Chunk, CSVLogger, Logger
 from jaxplan.training.outcome import SolvedStop
 from jaxplan.training.programs import program
@@ -101,7 +104,8 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
         return shard_seeds(jax.vmap(evaluate_on), devices, 2)
 
-    return program((config.static_key(), what, rows, tuple(d.id for d in devices)), build)
+    key = (config.static_key(), what, rows, tuple(d.id for d in devices))
+    return program(key, lambda: ExportedProgram(key, build, devices))
 
 
 def default_chunk_rows(num_rows: int, chunks: int = DEFAULT_CHUNKS) -> int:

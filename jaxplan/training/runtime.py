@@ -56,6 +56,7 @@ def use_cpu_devices(n: int | None = None) -> int:
 
 
 CACHE_ENV_VAR = "JAXPLAN_CACHE_DIR"
+EXPORTED_SUBDIR = "exported"  # the traced programs' folder inside the cache folder
 
 
 def default_cache_dir() -> str:
@@ -67,13 +68,18 @@ def default_cache_dir() -> str:
 def use_compilation_cache(cache_dir: str | None = None, min_compile_s: float = 0.0) -> str:
     """Keep compiled programs in JAX's persistent cache at ``cache_dir`` (default
     ``default_cache_dir()``), every program by default (``min_compile_s`` 0: the ``paper``
-    preset's trainer loads in well under a second where it compiles in several)."""
+    preset's trainer loads in well under a second where it compiles in several), and the
+    driver's traced programs in ``<cache_dir>/exported`` (``exported.use_store``: a later
+    process skips tracing too)."""
     import jax
+
+    from jaxplan.training import exported
 
     cache_dir = cache_dir or default_cache_dir()
     jax.config.update("jax_compilation_cache_dir", cache_dir)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    exported.use_store(os.path.join(cache_dir, EXPORTED_SUBDIR))
     return cache_dir
 
 

@@ -1,0 +1,141 @@
+"""Traced programs kept on disk (``training.exported``): a stored program gives bitwise the
+outputs of the program it was traced from, a later "process" (a fresh program cache) reads it
+back without tracing, the key covers what fixes the trace, and a damaged entry is replaced."""
+
+import collections
+import pickle
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from helpers import REPO, TINY_PAPER, digest, subprocess_env
+
+import jaxplan
+from jaxplan.training import exported, loop, programs
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    """The store on at a fresh folder, with a program cache of this test's own (a new process:
+    nothing traced in memory); both are put back afterwards."""
+    folder = tmp_path / "exported"
+    monkeypatch.setattr(exported, "_STORE", folder)
+    monkeypatch.setattr(programs, "_PROGRAMS", collections.OrderedDict())
+    return folder
+
+
+def fresh_process(monkeypatch):
+    """Forget every program in memory, as a new process would."""
+    monkeypatch.setattr(programs, "_PROGRAMS", collections.OrderedDict())
+
+
+def no_tracing(monkeypatch):
+    """Make building any training program fail: what runs now must come from the store."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a program was traced")
+
+    monkeypatch.setattr(loop, "make_train", refuse)
+    monkeypatch.setattr(loop, "init", refuse)
+    monkeypatch.setattr(loop, "run", refuse)
+    monkeypatch.setattr(loop, "evaluate", refuse)
+
+
+def entries(folder):
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
+def test_the_store_is_off_unless_set():
+    code = "from jaxplan.training import exported; print(exported.store())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "None"
+
+
+def test_a_stored_program_is_bitwise_the_program_and_a_new_process_reads_it_without_tracing(
+    store, monkeypatch, tiny_paper_run
+):
+    first = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(first) == digest(tiny_paper_run)  # the run with the store off
+    (name,) = entries(store)  # one program (the one-shot run), no temporary left
+    assert name.endswith(exported.ENTRY_SUFFIX)
+
+    fresh_process(monkeypatch)
+    no_tracing(monkeypatch)
+    again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(again) == digest(tiny_paper_run)
+    assert entries(store) == [name]
+
+
+@pytest.mark.slow
+def test_a_chunked_run_through_the_store_is_bitwise_the_run_without(store, monkeypatch, tmp_path):
+    monkeypatch.setattr(exported, "_STORE", None)
+    plain = jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)
+    monkeypatch.setattr(exported, "_STORE", store)
+    stored = jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)
+    assert digest(stored) == digest(plain)
+    assert len(entries(store)) == 4  # init, run(4 rows), run(the last 2 rows), evaluate
+
+    fresh_process(monkeypatch)
+    no_tracing(monkeypatch)
+    assert digest(jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)) == digest(plain)
+
+
+@pytest.mark.slow
+def test_the_key_covers_the_inputs_and_the_source(store, monkeypatch):
+    jaxplan.train(TINY_PAPER, seeds=2, devices=1)
+    jaxplan.train(TINY_PAPER, seeds=2, devices=1, seed=5)  # other keys, the same signature
+    assert len(entries(store)) == 1
+    jaxplan.train(TINY_PAPER, seeds=1, devices=1)  # another seed count: another input shape
+    assert len(entries(store)) == 2
+    monkeypatch.setattr(exported, "source_digest", lambda: "an edited jaxplan")
+    jaxplan.train(TINY_PAPER, seeds=1, devices=1)
+    assert len(entries(store)) == 3
+
+
+def test_the_fingerprint_follows_jaxplan_variables_and_trace_flags(monkeypatch):
+    base = exported.fingerprint()
+    monkeypatch.setenv("JAXPLAN_VIN_REFERENCE", "1")
+    assert exported.fingerprint() != base
+    monkeypatch.delenv("JAXPLAN_VIN_REFERENCE")
+    assert exported.fingerprint() == base
+    assert "jax_enable_x64" in base and exported.source_digest() in base
+
+
+def test_an_unreadable_entry_is_traced_again_and_replaced(store, monkeypatch, tiny_paper_run):
+    jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    (name,) = entries(store)
+    (store / name).write_bytes(b"not a stored program")
+    fresh_process(monkeypatch)
+    with pytest.warns(UserWarning, match="unreadable"):
+        again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(again) == digest(tiny_paper_run)
+    blob, skeleton, text = pickle.loads((store / name).read_bytes())  # a whole entry again
+    assert "'train'" in text and len(blob) > 0
+    assert entries(store) == [name]
+
+
+SHARDED = """
+    import collections, sys
+    import jax
+    jax.config.update("jax_num_cpu_devices", 2)
+    sys.path.insert(0, "tests")
+    from helpers import TINY_PAPER, digest
+    import jaxplan
+    from jaxplan.training import exported, loop, programs
+    plain = digest(jaxplan.train(TINY_PAPER, seeds=4))  # sharded over 2 devices, store off
+    exported.use_store(sys.argv[1])
+    stored = digest(jaxplan.train(TINY_PAPER, seeds=4))
+    programs._PROGRAMS = collections.OrderedDict()  # a new process
+    loop.make_train = None  # nothing may be traced now
+    again = digest(jaxplan.train(TINY_PAPER, seeds=4))
+    print(plain == stored == again)
+"""
+
+
+def test_a_program_sharded_over_two_devices_is_stored_and_read_back(tmp_path):
+    cmd = [sys.executable, "-c", textwrap.dedent(SHARDED), str(tmp_path / "exported")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=subprocess_env(), timeout=400)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split()[-1] == "True"
