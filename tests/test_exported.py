@@ -12,7 +12,7 @@ import pytest
 from helpers import REPO, TINY_PAPER, digest, subprocess_env
 
 import jaxplan
-from jaxplan.training import exported, loop, programs
+from jaxplan.training import exported, loop, programs, runtime
 
 
 @pytest.fixture
@@ -56,8 +56,10 @@ def test_the_store_is_off_unless_set():
 def test_a_stored_program_is_bitwise_the_program_and_a_new_process_reads_it_without_tracing(
     store, monkeypatch, tiny_paper_run
 ):
-    first = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    with runtime.compile_events() as events:
+        first = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(first) == digest(tiny_paper_run)  # the run with the store off
+    assert "jit(train_one)" in [e["fun"] for e in events]  # compile logs still name the program
     (name,) = entries(store)  # one program (the one-shot run), no temporary left
     assert name.endswith(exported.ENTRY_SUFFIX)
 
@@ -123,7 +125,7 @@ SHARDED = """
     sys.path.insert(0, "tests")
     from helpers import TINY_PAPER, digest
     import jaxplan
-    from jaxplan.training import exported, loop, programs
+    from jaxplan.training import exported, loop, programs, runtime
     plain = digest(jaxplan.train(TINY_PAPER, seeds=4))  # sharded over 2 devices, store off
     exported.use_store(sys.argv[1])
     stored = digest(jaxplan.train(TINY_PAPER, seeds=4))

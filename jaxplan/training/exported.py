@@ -204,7 +204,12 @@ class ExportedProgram:
             skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
             atomic_write(path, pickle.dumps((bytes(exported.serialize()), skeleton, text)))
         in_shardings = exported.in_shardings_jax(self._mesh()) if len(self.devices) > 1 else None
-        return _Entry(jax.jit(exported.call), out_tree, in_shardings)
+
+        def call(*flat_leaves):
+            return exported.call(*flat_leaves)
+
+        call.__name__ = call.__qualname__ = exported.fun_name  # compile logs and accounting name the program
+        return _Entry(jax.jit(call), out_tree, in_shardings)
 
     def _export(self, leaves: list, in_tree):
         """Trace and lower ``fn`` on flat leaves: the ``Exported`` and the outputs' structure."""
@@ -216,6 +221,7 @@ class ExportedProgram:
             out_trees.append(out_tree)
             return out_leaves
 
+        flat.__name__ = flat.__qualname__ = getattr(self.fn, "__name__", "program")
         if len(self.devices) > 1:
             from jax.sharding import NamedSharding, PartitionSpec
 
