@@ -36,10 +36,8 @@ def no_tracing(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("a program was traced")
 
-    monkeypatch.setattr(loop, "make_train", refuse)
-    monkeypatch.setattr(loop, "init", refuse)
-    monkeypatch.setattr(loop, "run", refuse)
-    monkeypatch.setattr(loop, "evaluate", refuse)
+    for name in ("make_train", "init", "run", "evaluate", "evaluate_maps", "q_values"):
+        monkeypatch.setattr(loop, name, refuse)
 
 
 def entries(folder):
@@ -141,3 +139,25 @@ def test_a_program_sharded_over_two_devices_is_stored_and_read_back(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=subprocess_env(), timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split()[-1] == "True"
+
+
+def test_evaluation_programs_go_through_the_store_too(store, monkeypatch, tiny_paper_run):
+    import jax
+    import numpy as np
+
+    from jaxplan.env import make_params
+    from jaxplan.training import evaluation
+
+    one_map = jax.tree.map(lambda x: np.stack([x, x]), make_params("tutorial-4x4", 30))  # 2 maps
+    params = tiny_paper_run.state.params
+    monkeypatch.setattr(exported, "_STORE", None)
+    plain = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    monkeypatch.setattr(exported, "_STORE", store)
+    fresh_process(monkeypatch)
+    stored = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    assert len(entries(store)) == 1
+    fresh_process(monkeypatch)
+    no_tracing(monkeypatch)
+    again = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    for k in ("success", "hazard", "length"):
+        assert np.array_equal(plain[k], stored[k]) and np.array_equal(plain[k], again[k])

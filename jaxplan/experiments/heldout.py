@@ -25,8 +25,8 @@ from jaxplan.env.generator import held_out_pair, random_params
 from jaxplan.env.mapset import MapSet
 from jaxplan.env.random_maps import RandomMapGridWorld
 from jaxplan.report import stats
+from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_path, atomic_write
-from jaxplan.training.programs import program
 from jaxplan.training.sources import map_source
 
 TEST_SEED = 60_601  # key of the held-out maps (the trainer's validation maps use EVAL_MAPS_SEED)
@@ -51,7 +51,7 @@ def make_test_set(shape, n: int, walls: float, hazards: float, seed: int = TEST_
         return jax.jit(generate)
 
     keys = jax.random.split(jax.random.key(seed), n)
-    maps = program(("test_maps", shape), build)(keys, walls, hazards)
+    maps = stored_program(("test_maps", shape), build)(keys, walls, hazards)
     return MapSet.from_params(maps, seed=seed, walls=walls, hazards=hazards, split="test")
 
 
@@ -64,7 +64,7 @@ def draw_training_maps(config, dist, n: int, seed: int = 1):
     def build():
         return jax.jit(jax.vmap(env.sample_layout, in_axes=(0, None)))
 
-    return program(("train_maps", config.map_shape), build)(keys, dist)
+    return stored_program(("train_maps", config.map_shape), build)(keys, dist)
 
 
 def reserved_pairs(shape, start, goal) -> np.ndarray:

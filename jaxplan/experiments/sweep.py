@@ -119,11 +119,11 @@ from jaxplan.experiments.sweep_spec import MapSpec, SweepError, SweepSpec, parse
 from jaxplan.report import sweep as tables
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train
+from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.loop import seed_keys
 from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
-from jaxplan.training.programs import program
 from jaxplan.training.runtime import compile_events, setup_jax
 from jaxplan.training.state import Metrics
 
@@ -266,7 +266,7 @@ def _random_maps(map_spec: MapSpec, max_steps: int, map_seed: int, n: int):
         return jax.jit(generate)
 
     keys = jax.random.split(jax.random.fold_in(jax.random.key(map_seed), 1), n)
-    return program(("sweep_maps", shape), build)(keys, map_spec.walls, map_spec.hazards, max_steps)
+    return stored_program(("sweep_maps", shape), build)(keys, map_spec.walls, map_spec.hazards, max_steps)
 
 
 def _env_params(cell: Cell, cache: dict):

@@ -43,10 +43,9 @@ from jaxplan import planning
 from jaxplan.config import Config, HyperParams
 from jaxplan.training import checkpoint as ckpt
 from jaxplan.training import loop, outcome
-from jaxplan.training.exported import ExportedProgram
+from jaxplan.training.exported import stored_program
 from jaxplan.training.loggers import Chunk, CSVLogger, Logger
 from jaxplan.training.outcome import SolvedStop
-from jaxplan.training.programs import program
 from jaxplan.training.state import Metrics, TrainResult
 
 DEFAULT_CHUNKS = 8  # chunks of a checkpointed or logged run when ``chunk_rows`` is not given
@@ -104,8 +103,7 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
         return shard_seeds(jax.vmap(evaluate_on), devices, 2)
 
-    key = (config.static_key(), what, rows, tuple(d.id for d in devices))
-    return program(key, lambda: ExportedProgram(key, build, devices))
+    return stored_program((config.static_key(), what, rows, tuple(d.id for d in devices)), build, devices)
 
 
 def default_chunk_rows(num_rows: int, chunks: int = DEFAULT_CHUNKS) -> int:

@@ -18,7 +18,7 @@ from jaxplan.config import Config
 from jaxplan.env.types import EnvParams
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, pad_lanes, resolve_devices, trim_lanes
-from jaxplan.training.programs import program
+from jaxplan.training.exported import stored_program
 from jaxplan.training.state import TrainResult, TrainState
 
 EVAL_CHUNK = 200  # maps scored per compiled call (a network forward on every cell of each map)
@@ -80,7 +80,7 @@ def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[
     def build():
         return jax.jit(jax.vmap(lambda p, sub: _scores(config, p, sub), (0, None)))
 
-    score_fn = program(("scores_on_maps", config.static_key(), chunk), build)
+    score_fn = stored_program(("scores_on_maps", config.static_key(), chunk), build)
     padded = -(-m // chunk) * chunk
     if padded != m:  # repeat the last map; its results are dropped
         maps = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - m, axis=0)]), maps)
@@ -98,7 +98,8 @@ def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[
             return w.path, w.length
 
         idx = np.asarray(list(gallery), np.int32)
-        walk_fn = program(("walks_on_maps", config.static_key()), lambda: jax.jit(jax.vmap(walks, in_axes=(0, None))))
+        walk_build = lambda: jax.jit(jax.vmap(walks, in_axes=(0, None)))  # noqa: E731
+        walk_fn = stored_program(("walks_on_maps", config.static_key()), walk_build)
         path, plen = jax.device_get(walk_fn(params, jax.tree.map(lambda x: x[idx], maps)))
         out["paths"] = [[path[s, g, : int(plen[s, g]) + 1].tolist() for g in range(len(idx))] for s in range(len(path))]
     return out
@@ -106,7 +107,7 @@ def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[
 
 def evaluate_own_maps(config: Config, params, maps: EnvParams) -> dict[str, np.ndarray]:
     """Greedy walks of seed s's network on seed s's own maps (both with a leading seed axis)."""
-    fn = program(
+    fn = stored_program(
         ("scores_own_maps", config.static_key()), lambda: jax.jit(jax.vmap(lambda p, m: _scores(config, p, m)))
     )
     return _outcomes(*jax.device_get(fn(params, maps)))
@@ -124,4 +125,4 @@ def random_walks(maps: EnvParams, walks: int, max_steps: int, seed: int = 0) -> 
         return jax.jit(jax.vmap(jax.vmap(walk, in_axes=(0, 0)), in_axes=(0, None)))
 
     keys = jax.random.split(jax.random.key(seed), (walks, maps.cells.shape[0]))
-    return _outcomes(*jax.device_get(program(("random_walks", int(max_steps)), build)(keys, maps)))
+    return _outcomes(*jax.device_get(stored_program(("random_walks", int(max_steps)), build)(keys, maps)))

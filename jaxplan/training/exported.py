@@ -33,6 +33,7 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -42,6 +43,7 @@ import jax
 import numpy as np
 
 from jaxplan.training.files import atomic_write
+from jaxplan.training.programs import program
 
 ENTRY_SUFFIX = ".jaxexport"
 FORMAT = 1  # bump when an entry's layout changes
@@ -149,6 +151,7 @@ class ExportedProgram:
     def __init__(self, key: tuple, build: Callable[[], Callable], devices: Sequence):
         self.key, self.build, self.devices = key, build, list(devices)
         self._entries: dict[str, _Entry] = {}
+        self._lock = threading.Lock()  # one thread traces or reads an entry; the others wait for it
 
     @functools.cached_property
     def fn(self) -> Any:
@@ -175,9 +178,10 @@ class ExportedProgram:
         """The entry for ``args`` (made or read on first use) and their leaves, placed."""
         leaves, in_tree = jax.tree.flatten(args)
         text = f"{self.key!r}\n{signature(leaves, in_tree)}\n{fingerprint()}"
-        entry = self._entries.get(text)
-        if entry is None:
-            entry = self._entries[text] = self._load_or_export(folder, text, leaves, in_tree)
+        with self._lock:
+            entry = self._entries.get(text)
+            if entry is None:
+                entry = self._entries[text] = self._load_or_export(folder, text, leaves, in_tree)
         if entry.in_shardings is not None:
             leaves = jax.device_put(leaves, list(entry.in_shardings))
         return entry, leaves
@@ -231,3 +235,10 @@ class ExportedProgram:
             jitted = jax.jit(flat)
         exported = jax.export.export(jitted)(*leaves)
         return exported, out_trees[-1]
+
+
+def stored_program(key: tuple, build: Callable[[], Callable], devices: Sequence | None = None) -> Callable:
+    """``programs.program(key, ...)`` of an ``ExportedProgram``: the one cache in memory, and
+    the store on disk when one is set. ``devices``: where a sharded program runs (default: one
+    device, JAX's default)."""
+    return program(key, lambda: ExportedProgram(key, build, devices or jax.local_devices()[:1]))
