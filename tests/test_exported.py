@@ -161,3 +161,11 @@ def test_evaluation_programs_go_through_the_store_too(store, monkeypatch, tiny_p
     again = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
     for k in ("success", "hazard", "length"):
         assert np.array_equal(plain[k], stored[k]) and np.array_equal(plain[k], again[k])
+
+
+def test_a_store_that_cannot_be_written_warns_and_trains_on(store, monkeypatch, tiny_paper_run):
+    store.parent.mkdir(parents=True, exist_ok=True)
+    store.write_text("a file where the folder should be")  # every write below fails
+    with pytest.warns(UserWarning, match="not stored"):
+        result = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(result) == digest(tiny_paper_run)

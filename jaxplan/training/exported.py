@@ -116,6 +116,8 @@ class _Entry(NamedTuple):
 
 
 class _Lowered(NamedTuple):
+    """``ExportedProgram.lower``'s result: ``compile()`` gives a callable of the program's pytrees."""
+
     lowered: Any  # jax.stages.Lowered
     entry: _Entry | None  # None: the program itself was lowered (store off)
 
@@ -206,7 +208,11 @@ class ExportedProgram:
         if exported is None:
             exported, out_tree = self._export(leaves, in_tree)
             skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
-            atomic_write(path, pickle.dumps((bytes(exported.serialize()), skeleton, text)))
+            try:
+                atomic_write(path, pickle.dumps((bytes(exported.serialize()), skeleton, text)))
+            except OSError as e:  # a full disk or a folder not ours: train on, and say so
+                message = f"exported program {path}: not stored ({e}); the next process traces it again"
+                warnings.warn(message, stacklevel=3)
         in_shardings = exported.in_shardings_jax(self._mesh()) if len(self.devices) > 1 else None
 
         def call(*flat_leaves):
