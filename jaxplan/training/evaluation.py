@@ -97,8 +97,10 @@ def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[
             w = jax.vmap(planning.greedy_rollout)(q, sub)
             return w.path, w.length
 
+        def walk_build():
+            return jax.jit(jax.vmap(walks, in_axes=(0, None)))
+
         idx = np.asarray(list(gallery), np.int32)
-        walk_build = lambda: jax.jit(jax.vmap(walks, in_axes=(0, None)))  # noqa: E731
         walk_fn = stored_program(("walks_on_maps", config.static_key()), walk_build)
         path, plen = jax.device_get(walk_fn(params, jax.tree.map(lambda x: x[idx], maps)))
         out["paths"] = [[path[s, g, : int(plen[s, g]) + 1].tolist() for g in range(len(idx))] for s in range(len(path))]
