@@ -38,10 +38,10 @@ from jaxplan.config import Config, preset
 from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
-from jaxplan.training import exported, loop
+from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
-from jaxplan.training.runtime import EXPORTED_SUBDIR, default_device_count, use_cpu_devices
+from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
 
 NAME_WIDTH = 37  # characters of the workload column (the longest name)
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
@@ -142,8 +142,8 @@ def run_one(
     if kind == "reference":  # read when the network is made, below
         os.environ[VIN_REFERENCE_ENV] = "1"
         kind = "train"
-    if kind == "stored":  # beside the persistent cache, as runtime.use_compilation_cache puts it
-        exported.use_store(os.path.join(os.environ["JAX_COMPILATION_CACHE_DIR"], EXPORTED_SUBDIR))
+    if kind == "stored":  # the entry points' settings: the persistent cache and the store beside it
+        use_compilation_cache(os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
 
     overrides = {}

@@ -114,6 +114,10 @@ class _Entry(NamedTuple):
     out_tree: Any  # the outputs' PyTreeDef
     in_shardings: Sequence | None  # the shardings to put the leaves in first (several devices)
 
+    def place(self, leaves: list) -> list:
+        """The input leaves in the exported program's shardings (as they are on one device)."""
+        return leaves if self.in_shardings is None else jax.device_put(leaves, list(self.in_shardings))
+
 
 class _Lowered(NamedTuple):
     """``ExportedProgram.lower``'s result: ``compile()`` gives a callable of the program's pytrees."""
@@ -128,10 +132,7 @@ class _Lowered(NamedTuple):
             return compiled
 
         def call(*args):
-            leaves = jax.tree.leaves(args)
-            if entry.in_shardings is not None:
-                leaves = jax.device_put(leaves, list(entry.in_shardings))
-            return jax.tree.unflatten(entry.out_tree, compiled(*leaves))
+            return jax.tree.unflatten(entry.out_tree, compiled(*entry.place(jax.tree.leaves(args))))
 
         return call
 
@@ -184,9 +185,7 @@ class ExportedProgram:
             entry = self._entries.get(text)
             if entry is None:
                 entry = self._entries[text] = self._load_or_export(folder, text, leaves, in_tree)
-        if entry.in_shardings is not None:
-            leaves = jax.device_put(leaves, list(entry.in_shardings))
-        return entry, leaves
+        return entry, entry.place(leaves)
 
     def _mesh(self):
         from jax.sharding import Mesh
