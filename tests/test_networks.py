@@ -220,6 +220,33 @@ def test_vin_weights_are_shared_across_iterations_and_maps():
     assert vin_iterations((8, 8)) == 20 and vin_iterations((5, 5)) == 14
 
 
+def test_vin_dueling_value_stream_has_layers_of_its_own():
+    obs = _grid_obs(KEY, 3, (6, 6))
+    net = ValueIterationNetwork(hidden=(8,), dueling=True)
+    params = net.init(jax.random.key(3), obs[0])
+    p = params["params"]
+    assert jax.tree.map(jnp.shape, p["value_hidden_0"]) == jax.tree.map(jnp.shape, p["Dense_0"])
+    q, inter = _with_intermediates(net, params, obs)
+    (hidden_value,) = inter["value_hidden_0"]["__call__"]
+    (value,) = inter["value"]["__call__"]
+    by_hand = jax.nn.relu(hidden_value) @ p["value"]["kernel"] + p["value"]["bias"]
+    np.testing.assert_allclose(value, by_hand, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(q.mean(-1, keepdims=True), value, rtol=1e-5, atol=1e-6)
+    # The streams are separate: the value does not read the advantage's trunk, and the value's
+    # own layers move every action's Q by the same amount (the greedy action is the advantage's).
+    no_trunk = {"params": {**p, "Dense_0": jax.tree.map(jnp.zeros_like, p["Dense_0"])}}
+    np.testing.assert_allclose(_with_intermediates(net, no_trunk, obs)[1]["value"]["__call__"][0], value, atol=1e-6)
+    moved = {"params": {**p, "value_hidden_0": jax.tree.map(lambda x: x + 0.5, p["value_hidden_0"])}}
+    q_moved = net.apply(moved, obs)
+    assert float(jnp.abs(q_moved - q).max()) > 1e-3
+    np.testing.assert_allclose(q_moved - q_moved.mean(-1, keepdims=True), q - q.mean(-1, keepdims=True), atol=1e-5)
+    # One shared trunk on request, and always for the MLP (the paper's and default presets).
+    shared = ValueIterationNetwork(hidden=(8,), dueling=True, separate_value=False).init(jax.random.key(3), obs[0])
+    mlp = make_network("mlp", (8,), True, "default").init(jax.random.key(3), jnp.zeros((2,)))
+    assert "value_hidden_0" not in shared["params"] and "value_hidden_0" not in mlp["params"]
+    assert "value_hidden_0" not in ValueIterationNetwork(hidden=(8,)).init(jax.random.key(3), obs[0])["params"]
+
+
 def test_vin_steps_are_a_contraction():
     # However the parameters are drawn, more value-iteration steps converge instead of growing.
     obs = _grid_obs(KEY, 4, (8, 8))
