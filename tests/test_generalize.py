@@ -292,6 +292,9 @@ SHORT_MARGIN = 0.10
         ["--walls", "1.5"],
         ["--walls", "0.6", "--hazards", "0.5"],
         ["--hidden", "a,b"],
+        ["--lr", "0"],
+        ["--lr", "fast"],
+        ["--lr", "nan"],
         ["--network", "transformer"],
         ["--bogus"],
     ],
@@ -318,6 +321,7 @@ def test_settings_defaults_and_quick():
     assert cfg.map == "random-8x8" and cfg.obs_mode == "grid" and cfg.dueling
     assert abs(cfg.total_steps - S.default_steps((8, 8))) <= cfg.log_every / 2 and abs(cfg.num_rows - S.ROWS) <= 4
     assert cfg.eps_decay_steps == cfg.total_steps  # epsilon anneals over the whole run
+    assert cfg.lr == S.RECIPE["lr"] and S.training_config("dueling", (8, 8), S.parse_args(["--lr", "5e-4"])).lr == 5e-4
 
 
 def _run(*args, timeout=900):

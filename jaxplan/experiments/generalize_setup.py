@@ -13,7 +13,7 @@ from typing import Any
 from jaxplan.config import ALIASES, DQN_ALGORITHMS, coerce, preset
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
+from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, positive_number, probability
 
 PROG = "generalize.py"
 SCHEMA = "jaxplan.generalize/2"
@@ -57,6 +57,20 @@ TARGET_RATIO = 1.10
 #   per second); the hard target copy every ``TARGET_ENV_STEPS`` env steps. The VIN's held-out
 #   success was still rising at the end of 300k steps on 8x8 and of 60k on 5x5, hence 500k and
 #   150k by default.
+# - what limits long paths and seeds (2026-12-17, 8x8, 2 seeds, 1,000 held-out maps, success and,
+#   in brackets, success at BFS 14+ on its 31 maps; each lever tried alone in a scratch copy):
+#   the recipe, dqn, 500k steps: 97.0% (29%). 1.5M steps: 96.4% (47%), per seed 99.4 / 93.3
+#   (validation success 1.00 from 900k on in the first seed, 0.83-0.95 in the second): one seed
+#   solves 8x8, the other stalls, so seeds, more than the budget, limit the mean. Training
+#   starts drawn by BFS distance (27% of training paths 14+ moves instead of 3%): 96.4% (37%),
+#   so long paths are not missing from the data. The transition's softmax started on the four
+#   moves (weight 0.95): 90.7%, and training spread it again; fixed to the four moves: 96.5%,
+#   with their discount fixed at 0.9 (learned, it falls from 0.88 to 0.73-0.83): 96.7% (40%);
+#   with 4 channels instead of 8: 83.9%. lr 3e-4: 71.9%. The agent's own value map (a walk on
+#   max_c q, no readout) solves 79-81%, below the Q head's walk: the readout plans too.
+#   Dueling (the same config but the head), with the value and advantage sharing the hidden
+#   layer: 68.2% at 500k (0% at BFS 14+; lr 5e-4 80.8%, 3e-4 70.7%); with a hidden layer of
+#   the value's own (``ValueIterationNetwork.separate_value``, now the VIN's dueling head): 93.8%.
 RECIPE: dict[str, Any] = dict(
     obs_mode="grid",
     network="vin",
@@ -118,6 +132,7 @@ class Settings:
     test_maps: int = DEFAULT_TEST_MAPS
     network: str = RECIPE["network"]
     hidden: tuple[int, ...] = RECIPE["hidden"]
+    lr: float = RECIPE["lr"]
     rows: int = ROWS
     out: str = DEFAULT_OUT
     quick: bool = False
@@ -170,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--network", choices=("vin", "cnn", "mlp"), default=RECIPE["network"], help="Q-network (default vin)"
     )
     p.add_argument("--hidden", default=None, help="dense widths after the torso, comma list (default 64)")
+    p.add_argument(
+        "--lr",
+        type=positive_number,
+        default=RECIPE["lr"],
+        help=f"Adam learning rate of every trained agent (default {RECIPE['lr']:g})",
+    )
     p.add_argument("--rows", type=int_at_least(1), default=None, help=f"metrics rows per run (default {ROWS})")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument(
@@ -226,6 +247,7 @@ def parse_args(argv: list[str] | None = None) -> Settings:
         test_maps=a.test_maps or (QUICK["test_maps"] if q else DEFAULT_TEST_MAPS),
         network=a.network,
         hidden=coerce("hidden", a.hidden) if a.hidden else (QUICK["hidden"] if q else RECIPE["hidden"]),
+        lr=a.lr,
         rows=a.rows or (QUICK["rows"] if q else ROWS),
         out=a.out,
         quick=q,
@@ -268,6 +290,7 @@ def training_config(algorithm: str, shape: tuple[int, int], settings: Settings):
         map=f"random-{size_name(shape)}",
         network=settings.network,
         hidden=tuple(settings.hidden),
+        lr=settings.lr,
         total_steps=total,
         log_every=log_every,
         train_freq=freq,
