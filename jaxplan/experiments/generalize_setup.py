@@ -16,7 +16,9 @@ from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, positive_number, probability
 
 PROG = "generalize.py"
-SCHEMA = "jaxplan.generalize/2"
+# Part of every cell's identity: bumped when trained results change for the same config (3: the
+# VIN's dueling head got a value stream of its own), so cells of an earlier version train again.
+SCHEMA = "jaxplan.generalize/3"
 ALGORITHMS = DQN_ALGORITHMS  # the tabular learner has no observation of a new map
 DEFAULT_SIZES = ("5x5", "8x8")
 DEFAULT_SEEDS = 2  # the budget: see default_steps (more seeds, tighter intervals: --seeds 8)
