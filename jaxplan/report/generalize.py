@@ -609,8 +609,8 @@ def summary_markdown(doc: dict) -> str:
         f" {', '.join(f'{v} env steps on {k}' for k, v in doc['recipe']['train_freq'].items())}; epsilon 1 ->"
         f" {doc['recipe']['eps_end']} over {100 * doc['recipe']['eps_fraction']:.0f}% of training; wall bump reward"
         f" {doc['shaping']['reward_bump']} (the optimal policy is unchanged). Seeds are vmapped in one program"
-        " (sharded over the CPU devices). Why these settings: the RECIPE comment in jaxplan/generalize.py"
-        " (measured).",
+        " (sharded over the CPU devices). Why these settings: the RECIPE comment in"
+        " jaxplan/experiments/generalize_setup.py (measured).",
         "- Scoring: the greedy walk from each map's start (at most H*W moves); success = reaches the goal; shortest"
         " path = in the BFS number of moves; path length / BFS over the maps reached. Per seed the rate over maps;"
         f" then mean over seeds with a 95% percentile-bootstrap interval ({doc['n_boot']} resamples).",
