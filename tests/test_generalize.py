@@ -334,7 +334,7 @@ def _run(*args, timeout=900):
 def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     out = tmp_path / "gen"
     cache = request.config.cache.mkdir("jaxplan-xla")
-    args = ("--quick", "--out", str(out), "--cache-dir", str(cache), "--eval-sizes", "8x8")
+    args = ("--quick", "--out", str(out), "--cache-dir", str(cache), "--eval-sizes", "8x8", "--lr", "2e-3")
     proc = _run(*args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     names = {p.name for p in out.iterdir()}
@@ -364,6 +364,9 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     summary = (out / "summary.md").read_text()
     assert "**Target**" in summary and "What limited it" in summary and "## Size generalization" in summary
     assert "Tamar et al., 2016" in summary and "| this run: " in summary
+    assert doc["recipe"]["lr"] == 2e-3 and "Adam lr 0.002," in summary  # --lr, as trained
+    trained = [json.loads(c.read_text())["identity"]["config"] for c in (out / "cells").glob("random-*.json")]
+    assert len(trained) == len(S.ALGORITHMS) and all(c["lr"] == 2e-3 for c in trained)
     assert "generalize: [" in proc.stderr  # the progress lines
     # Resume: every cell is loaded, nothing trains again.
     again = _run(*args)

@@ -251,8 +251,9 @@ class ValueIterationNetwork(nn.Module):
     every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
     # Dueling only: the value stream gets hidden layers of its own (see ``_q_heads``). Measured on
     # random 8x8 maps (dueling, 500k env steps, 2 seeds, 1,000 held-out maps): success 93.8%
-    # (per seed 92.0, 95.5) against 68.2% (62.8, 73.6) with one shared trunk, where the value's
-    # gradient (every sample's, large: V spans 0.9**d) shaped the features the advantage needs.
+    # (per seed 92.0, 95.5) against 68.2% (62.8, 73.6) with one shared trunk (likely, not measured:
+    # there the value's gradient, from every sample and large as V spans 0.9**d, shapes the
+    # features the advantage needs).
     separate_value: bool = True
 
     @nn.compact

@@ -500,6 +500,7 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in RECIPE.items()},
             "network": settings.network,
             "hidden": list(settings.hidden),
+            "lr": settings.lr,
             "train_freq": {size_name(sh): train_freq_for(sh) for sh in settings.sizes},
             "target_env_steps": TARGET_ENV_STEPS,
             "eps_fraction": EPS_FRACTION,

@@ -191,7 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr",
         type=positive_number,
         default=RECIPE["lr"],
-        help=f"Adam learning rate of every trained agent (default {RECIPE['lr']:g})",
+        help=f"Adam learning rate of the random-map agents (default {RECIPE['lr']:g}; the fixed-map baseline"
+        " keeps its preset's)",
     )
     p.add_argument("--rows", type=int_at_least(1), default=None, help=f"metrics rows per run (default {ROWS})")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
