@@ -11,12 +11,15 @@ and again when their backward pass was rewritten (float rounding both times: the
 digest held); the plain steps behind the reference switch
 still reproduce the old digests bitwise (``random-vin-reference``).
 
-The digests hold for one JAX version on one kind of machine (XLA's code generation differs
-between releases and CPUs): elsewhere the tests skip, saying why.
+The digests hold for one JAX version on one kind of CPU (XLA's code generation differs between
+releases and CPUs): pinned for two kinds (``CPU_KIND``), they skip with any other JAX release.
+The second kind, an AMD EPYC without AVX-512, was met on 2026-12-17: there every digest differed
+at the last landed commit (ff63980) as at 8cce525; its set was recorded from both, which agree.
 """
 
 import hashlib
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +35,22 @@ from jaxplan.config import Config, preset
 REPO = Path(__file__).resolve().parents[1]
 PINNED_JAX = "0.10.2"
 PINNED_MACHINE = "x86_64"
+
+
+def _cpu_kind() -> str:
+    """``"epyc-avx2"`` on an AMD EPYC without AVX-512, else ``"original"`` (the CPU of a594b12)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "original"
+    model = re.search(r"^model name\s*:\s*(.*)$", info, re.M)
+    flags = re.search(r"^flags\s*:\s*(.*)$", info, re.M)
+    epyc = bool(model) and model.group(1).startswith("AMD EPYC")
+    avx512 = bool(flags) and "avx512f" in flags.group(1).split()
+    return "epyc-avx2" if epyc and not avx512 else "original"
+
+
+CPU_KIND = _cpu_kind()
 
 pytestmark = pytest.mark.skipif(
     jax.__version__ != PINNED_JAX or __import__("platform").machine() != PINNED_MACHINE,
@@ -79,7 +98,7 @@ CASES = {
     "random-vin": (lambda: jaxplan.train(RANDOM, seeds=2, seed=5, devices=1)),
 }
 
-PINNED = {
+PINNED_ORIGINAL = {
     "paper": {
         "state": "1d7bad6285f0beb610cb6d66",
         "metrics": "a3595ae2b8715ed0395b10c0",
@@ -108,6 +127,36 @@ PINNED = {
         "q_table": "289fa5b8709b402fce411d96",
     },
 }
+
+# Recorded on the AMD EPYC (AVX2, no AVX-512) at ff63980 and at 8cce525, equal; the evaluation
+# digests (integers: success, path lengths) equal the original CPU's, the floats do not.
+PINNED_EPYC_AVX2 = {
+    "paper": {
+        "state": "14e2077a485048bacc237914",
+        "metrics": "0a0d9825438b0000fef7dfe1",
+        "evaluation": "dd819312e57d7a830b543e0d",
+        "q_table": "34a9dcfc46f7dfa5891755fb",
+    },
+    "default-batched-lr": {
+        "state": "20f4d766c9aa4b4a56687da9",
+        "metrics": "0ab184cfe2a8863235cbbf87",
+        "evaluation": "3e127ec1e564b1423efe4287",
+        "q_table": "37ef2372f742ed477b4e9647",
+    },
+    "random-vin": {
+        "state": "541a3907ed865ae14cbfa77f",
+        "metrics": "7b866f7f8a2be75a1e3df07c",
+        "evaluation": "5a49592d2db1461e0e07e382",
+        "q_table": "914aa11c1122cbe62e196ea7",
+    },
+    "random-vin-reference": {
+        "state": "bdbaa2567335952d3f123468",
+        "metrics": "4b1b7ab4903011338b618e3d",
+        "evaluation": "5a49592d2db1461e0e07e382",
+        "q_table": "ac8a8f54ff417cd7443b3a32",
+    },
+}
+PINNED = PINNED_EPYC_AVX2 if CPU_KIND == "epyc-avx2" else PINNED_ORIGINAL
 
 
 @pytest.fixture
@@ -156,7 +205,7 @@ def _summary_digest(stdout: str) -> str:
 PINNED_CLI = {
     "state": PINNED["paper"]["state"],
     "metrics": PINNED["paper"]["metrics"],
-    "summary": "56f2f1c923a6e4876e4d1ad7",
+    "summary": "56f2f1c923a6e4876e4d1ad7",  # the same on both CPU kinds
 }
 
 
@@ -197,9 +246,9 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
 
 # The paper preset's part of results.json, with the config field added since (exploring_starts,
 # False there) dropped: pinned at a594b12 (its whole results.json gave 69a9dc70fb61324c5f432a5d).
-PINNED_COMPARE_PAPER = "53d5585b74e26dabdc4ebb9d"
+PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
 # The whole: re-pinned when the default preset gained exploring starts and its map budget.
-PINNED_COMPARE = "cde5e8e0777e95548f8fa982"
+PINNED_COMPARE = "a6a03c8c1836c0767470961e" if CPU_KIND == "epyc-avx2" else "cde5e8e0777e95548f8fa982"
 
 
 @pytest.mark.slow
