@@ -13,7 +13,7 @@ from typing import Any
 from jaxplan.config import ALIASES, DQN_ALGORITHMS, coerce, preset
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, positive_number, probability
+from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
 
 PROG = "generalize.py"
 # Part of every cell's identity: bumped when trained results change for the same config (3: the
@@ -189,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden", default=None, help="dense widths after the torso, comma list (default 64)")
     p.add_argument(
         "--lr",
-        type=positive_number,
+        type=float,  # the config's rule (finite, > 0) is checked with every training config below
         default=RECIPE["lr"],
         help=f"Adam learning rate of the random-map agents (default {RECIPE['lr']:g}; the fixed-map baseline"
         " keeps its preset's)",

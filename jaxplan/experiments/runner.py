@@ -67,17 +67,6 @@ def probability(text: str) -> float:
     return value
 
 
-def positive_number(text: str) -> float:
-    """An argparse type: a finite number above 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"{value} is not a finite number above 0")
-    return value
-
-
 def names(values, flag: str, allowed=None, aliases=None) -> tuple[str, ...]:
     """A list of names from a flag (``a,b`` or ``a b``) or a spec file (a list or a string), with
     ``aliases`` resolved; a ``UsageError`` for an empty list, a name twice or one not ``allowed``."""
