@@ -198,6 +198,13 @@ def train_summary(config, result, seeds: int, out: str | None = None, elapsed: f
         f"  episode success (last row)   {_fmt(m.success_rate[:, -1], 3)}",
         f"  solved                       {solved_report(m, (stop or SolvedStop()).rows)}",
     ]
+    best = result.state.best
+    if best is not None:  # keep_best: the greedy lines above are the kept rows' policies
+        kept = np.asarray(best.env_steps)
+        lines.append(
+            f"  policy kept (keep_best)      each seed's best row, at env steps {_fmt(kept, 7)};"
+            f" {int((kept < steps).sum())}/{seeds} seeds before the last"
+        )
     if stop is not None and steps < config.total_steps:
         lines.append(f"  stopped early                every seed solved; the cap was {config.total_steps} env steps")
     diverged = divergence_report(config, m)

@@ -5,7 +5,7 @@ Fields fall in two groups:
 - static (fix shapes or the program): ``algorithm``'s dueling part, ``network``, ``hidden``,
   ``init``, ``loss``, ``optimizer``, ``obs_mode``, the map's shape, ``buffer_size``,
   ``batch_size``, ``learning_starts``, ``train_freq``, ``total_steps``, ``log_every``,
-  ``max_grad_norm``, ``exploring_starts``;
+  ``max_grad_norm``, ``exploring_starts``, ``keep_best``, ``lr_decay_to``;
 - traced (``HyperParams``, may vary across a vmap with one compile): ``lr``, ``discount``,
   ``eps_start``, ``eps_end``, ``eps_decay_steps``, ``tau``, ``target_period`` and the
   double-target flag (so ``dqn``/``double`` share one compile, ``dueling``/``double_dueling``
@@ -90,6 +90,8 @@ class Config:
     hazard_density: float = 0.1  # random maps only: probability that a cell is a hazard
     num_eval_maps: int = 64  # random maps only: held-out validation maps scored every row
     exploring_starts: bool = False  # fixed maps: training episodes after the first start at a uniform free cell
+    keep_best: bool = False  # the policy kept is the best metrics row's (greedy validation score), not the last
+    lr_decay_to: float = 1.0  # lr falls by a cosine to lr * lr_decay_to over the run's updates; 1 = constant
 
     def __post_init__(self):
         for f in dataclasses.fields(self):  # numpy scalars become Python numbers (equal, hashable)
@@ -150,6 +152,11 @@ class Config:
 
         if not real("lr") or self.lr <= 0:
             p.append(f"lr: {self.lr!r}; rule: a finite learning rate > 0; fix: e.g. lr=1e-3")
+        if not real("lr_decay_to") or not 0.0 <= self.lr_decay_to <= 1.0:
+            p.append(
+                f"lr_decay_to: {self.lr_decay_to!r}; rule: the final fraction of lr, in [0, 1] (1 keeps it"
+                " constant); fix: e.g. lr_decay_to=0.1"
+            )
         if not real("discount") or not 0.0 <= self.discount <= 1.0:
             p.append(f"discount: {self.discount!r}; rule: 0 <= discount <= 1")
         for field in ("eps_start", "eps_end"):
@@ -204,6 +211,8 @@ class Config:
             p.append(f"exploring_starts: {self.exploring_starts!r}; rule: true or false")
         elif self.exploring_starts and self.random_maps:
             p.append("exploring_starts: true on random maps; rule: fixed maps only (their starts vary already)")
+        if not isinstance(self.keep_best, bool):
+            p.append(f"keep_best: {self.keep_best!r}; rule: true or false")
         if self.random_maps:
             p.extend(distribution_problems(self.map, self.wall_density, self.hazard_density))
             p.extend(settings_problems(self.max_steps, self.obs_mode))
@@ -337,6 +346,11 @@ _PAPER = dict(
 # free cell) make the greedy walk optimal from every free cell, not only from the start:
 # on the suite's 5x5 maps (8 maps x 4 seeds of DQN) the every-cell optimal rate went from
 # 0.87 to 1.00, on its 8x8 maps from 0.87 to 0.98, the rate from the start staying 0.97-1.00.
+# keep_best hands over each seed's best metrics row: on the suite's 8x8 and 10x10 maps (16 seeds,
+# 1,024 runs of the four DQN variants) every run had an optimal greedy path at some row, and the
+# 2-5% that ended non-optimal had lost it later. The rows rank exactly on the user's own map; on
+# random maps they rank by a sample of validation maps, and there it bought nothing (8x8, 4 seeds,
+# 1,000 held-out maps: DQN 95.9% against 96.0% for the last row, Double 89.8 / 89.9%), so it is off.
 _DEFAULT = dict(
     obs_mode="onehot",
     network="mlp",
@@ -359,6 +373,7 @@ _DEFAULT = dict(
     total_steps=25_000,
     log_every=1_000,
     exploring_starts=True,
+    keep_best=True,
 )
 
 # Classic tabular Q-learning on one-hot cells, in the same loop: a one-slot buffer holding the
@@ -410,6 +425,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
         base = dict(PRESETS[name])
     if isinstance(overrides.get("map"), str) and random_map_shape(overrides["map"]) is not None:
         base["exploring_starts"] = False  # random maps start anywhere already
+        base["keep_best"] = False  # a sample of validation maps ranks rows only roughly (see _DEFAULT)
     if name == "default":
         budget = map_budget(overrides.get("map", Config.map), overrides.get("learning_starts", base["learning_starts"]))
         if "total_steps" in overrides:  # the user's budget: only the map's discount and time limit follow the map

@@ -93,6 +93,16 @@ def test_tau_outside_half_open_unit_interval(tau):
     _raises_naming("tau", tau=tau)
 
 
+@pytest.mark.parametrize("value", [-0.1, 1.5, math.nan, True, "0.1"])
+def test_lr_decay_to_is_a_fraction(value):
+    _raises_naming("lr_decay_to", lr_decay_to=value)
+
+
+@pytest.mark.parametrize("value", ["yes", 1, None])
+def test_keep_best_is_a_bool(value):
+    _raises_naming("keep_best", keep_best=value)
+
+
 def test_several_problems_are_reported_together():
     with pytest.raises(ValueError) as info:
         Config(algorithm="nope", lr=-1.0, discount=1.5, eps_start=0.1, eps_end=0.2, target_period=0, hidden=(0,))

@@ -69,7 +69,16 @@ def result_digests(result) -> dict[str, str]:
 
 PAPER = TINY_PAPER
 # The default preset as it was pinned: exploring starts (on in the default preset since) off.
-DEFAULT = preset("double_dueling", "default", map="paper-5x5", total_steps=3000, log_every=500, exploring_starts=False)
+# The default preset as it was pinned (exploring starts and keep_best came later; both off here).
+DEFAULT = preset(
+    "double_dueling",
+    "default",
+    map="paper-5x5",
+    total_steps=3000,
+    log_every=500,
+    exploring_starts=False,
+    keep_best=False,
+)
 RANDOM = Config(
     algorithm="dqn",
     map="random-5x5",
@@ -244,8 +253,9 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
     assert got == PINNED_CLI
 
 
-# The paper preset's part of results.json, with the config field added since (exploring_starts,
-# False there) dropped: pinned at a594b12 (its whole results.json gave 69a9dc70fb61324c5f432a5d).
+# The paper preset's part of results.json, with the config fields added since (exploring_starts,
+# False there; keep_best and lr_decay_to, see the test) dropped: pinned at a594b12 (its whole
+# results.json gave 69a9dc70fb61324c5f432a5d).
 PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
 # The whole: re-pinned when the default preset gained exploring starts and its map budget.
 PINNED_COMPARE = "a6a03c8c1836c0767470961e" if CPU_KIND == "epyc-avx2" else "cde5e8e0777e95548f8fa982"
@@ -263,6 +273,10 @@ def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads((out / "results.json").read_text())
+    for name, preset_doc in doc["presets"].items():  # config fields added since: keep_best (on in the
+        for alg, config in preset_doc["configs"].items():  # default preset's DQNs) and lr_decay_to (1)
+            assert config.pop("keep_best") is (name == "default" and alg != "tabular"), (name, alg)
+            assert config.pop("lr_decay_to") == 1.0
     text = json.dumps(doc["presets"], sort_keys=True)
     assert hashlib.sha256(text.encode()).hexdigest()[:24] == PINNED_COMPARE
     paper = doc["presets"]["paper"]

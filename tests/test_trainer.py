@@ -501,3 +501,19 @@ def test_every_stored_transition_has_its_next_obs_on_its_obs_map():
     moved = np.any(obs[..., 3] != next_obs[..., 3], axis=(1, 2)).mean()
     new_map = np.any(obs[1:, ..., :3] != obs[:-1, ..., :3], axis=(1, 2, 3)).sum()
     assert moved > 0.3 and new_map >= 20, (moved, new_map)  # agents moved, and episodes changed maps
+
+
+def test_lr_decay_scales_each_update_by_a_cosine_worked_out_by_hand():
+    """``lr_decay_to``: update k moves the parameters by lr * (a + (1 - a) (1 + cos(pi k / n)) / 2)
+    times the direction (SGD: the gradient), n the run's updates; a = 1 is the constant rate."""
+    base = CFG.replace(optimizer="sgd", max_grad_norm=0.0, lr=1.0)  # steps far above the float rounding
+    decayed = base.replace(lr_decay_to=0.25)
+    n = (base.total_steps - base.learning_starts) // base.train_freq
+    state = jax.jit(functools.partial(loop.init, base))(jax.random.key(0))
+    slots = jnp.arange(base.batch_size)
+    for k, by_hand in ((0, 1.0), (n // 2, 0.625), (n, 0.25), (n + 7, 0.25)):
+        at_k = state.replace(learn_steps=jnp.int32(k))
+        steps = [jax.tree.map(jnp.subtract, loop.learn(c, at_k, slots)[0].params, at_k.params) for c in (base, decayed)]
+        for plain, scaled in zip(jax.tree.leaves(steps[0]), jax.tree.leaves(steps[1]), strict=True):
+            np.testing.assert_allclose(scaled, by_hand * plain, rtol=1e-3, atol=3e-7)
+        assert float(loop.lr_scale(decayed, jnp.int32(k))) == pytest.approx(by_hand, rel=1e-5)

@@ -579,7 +579,7 @@ def scene_for_model(model_dir: str, seed_index: int = 0, map_name: str | None = 
     ``map_name`` evaluates the network on another map of the same shape."""
     from jaxplan.env import make_params
     from jaxplan.training.checkpoint import load_run
-    from jaxplan.training.loop import q_values
+    from jaxplan.training.loop import policy_params, q_values
 
     try:
         run = load_run(model_dir)
@@ -589,7 +589,7 @@ def scene_for_model(model_dir: str, seed_index: int = 0, map_name: str | None = 
     n = int(np.shape(state.env_steps)[0])
     if not 0 <= seed_index < n:
         raise ValueError(f"--seed-index: {seed_index}; rule: 0 <= index < {n} (seeds in the model)")
-    net_params = _take(state.params, seed_index)
+    net_params = _take(policy_params(state), seed_index)  # keep_best: the best row's network
     if config.random_maps and map_name is None:
         raise ValueError(f"--map: {config.map} draws a new map every episode; fix: pass --map with a map of that size")
     if map_name is None:

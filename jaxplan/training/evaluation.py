@@ -42,7 +42,7 @@ def evaluate(config: Config, state: TrainState, env_params: EnvParams | None = N
             )
         if env_params.cells.ndim == 2:
             env_params = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds, *jnp.shape(x))), env_params)
-        args = (state.params, env_params)
+        args = (loop.policy_params(state), env_params)  # keep_best: the best row's network
         fn = loop_program(config, "evaluate_on", devices)
     padded = -(-seeds // len(devices)) * len(devices)
     return trim_lanes(fn(*pad_lanes(args, padded)), seeds, devices)

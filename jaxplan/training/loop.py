@@ -8,6 +8,8 @@ Shape of a run (``Config`` fields in brackets)::
         the row's randomness in one PRNG call (``row_noise``)
         updates scan [log_every / train_freq]:  (``update_cycle``)
             env steps scan [train_freq] (``act``); one gradient update and target update (``learn``)
+        [keep_best] the row's network kept if it scores at least the best so far (``keep_better``)
+    evaluate: the greedy policy handed over (``policy_params``: the last row's, or the kept one)
 
 Every step is unconditional (no ``lax.cond`` on batched predicates), so under ``vmap`` the
 program does only the work it needs. Everything that differs between one fixed map and a
@@ -37,7 +39,7 @@ from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
 from jaxplan.training.sources import MapSource, map_source
-from jaxplan.training.state import CycleNoise, Metrics, StepInfo, TrainResult, TrainState
+from jaxplan.training.state import Best, CycleNoise, Metrics, StepInfo, TrainResult, TrainState
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
 NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
@@ -239,7 +241,8 @@ def learn(config: Config, state: TrainState, slots: chex.Array | None = None) ->
     batch = replay_gather(state.buffer, slots)
     value, grads = jax.value_and_grad(functools.partial(loss, config))(state.params, state.target_params, batch, hp)
     direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, jax.tree.map(lambda d: -hp.lr * d, direction))
+    lr = hp.lr if config.lr_decay_to == 1.0 else hp.lr * lr_scale(config, state.learn_steps)
+    params = optax.apply_updates(state.params, jax.tree.map(lambda d: -lr * d, direction))
     learn_steps = state.learn_steps + 1
     # Every target_period learn steps, move the target toward the online net by tau (optax's
     # Polyak step; tau = 1 is a hard copy). An explicit select rather than
@@ -249,6 +252,13 @@ def learn(config: Config, state: TrainState, slots: chex.Array | None = None) ->
     target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
     state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
     return state, value
+
+
+def lr_scale(config: Config, learn_steps: chex.Array) -> chex.Array:
+    """The learning rate's factor at update ``learn_steps`` (0-based): a cosine from 1 to
+    ``config.lr_decay_to`` over the run's updates (``optax.cosine_decay_schedule``), () float32."""
+    updates = (config.total_steps - config.learning_starts) // config.train_freq
+    return optax.cosine_decay_schedule(1.0, decay_steps=updates, alpha=config.lr_decay_to)(learn_steps)
 
 
 def update_cycle(config: Config, state: TrainState, noise: CycleNoise):
@@ -308,7 +318,34 @@ def row(config: Config, state: TrainState, _=None) -> tuple[TrainState, Metrics]
         greedy_length=scores.length,
         fresh_maps=jnp.asarray(fresh, jnp.float32),
     )
+    if config.keep_best:
+        state = state.replace(best=keep_better(state, metrics))
     return state, metrics
+
+
+def row_score(metrics: Metrics) -> chex.Array:
+    """What ``keep_best`` ranks rows by: greedy success + optimal rate from the start (each a
+    fraction of the validation maps on random maps, 0 or 1 on a fixed map), () float32 in [0, 2]."""
+    return metrics.greedy_success.astype(jnp.float32) + metrics.greedy_optimal.astype(jnp.float32)
+
+
+def keep_better(state: TrainState, metrics: Metrics) -> Best:
+    """``state.best``, or the row just scored (``metrics``, its params ``state.params``) when it
+    scores at least as high: ties go to the later row, the one trained longer."""
+    best = cast(Best, state.best)
+    score = row_score(metrics)
+    better = score >= best.score
+    return Best(
+        params=jax.tree.map(lambda new, old: jnp.where(better, new, old), state.params, best.params),
+        score=jnp.where(better, score, best.score),
+        env_steps=jnp.where(better, metrics.env_steps, best.env_steps),
+    )
+
+
+def policy_params(state: TrainState):
+    """The parameters of the policy a run hands over: the best row's with ``keep_best``, else
+    the last (``state.params``, which the carry always continues from)."""
+    return state.params if state.best is None else state.best.params
 
 
 # --------------------------------------------------------------------------- a whole run
@@ -341,6 +378,7 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         env_params=env_params,
         v_star=v_star,
         eval_maps=eval_maps,
+        best=Best(params, jnp.float32(-jnp.inf), jnp.zeros((), jnp.int32)) if config.keep_best else None,
     )
     key, key_act = jax.random.split(state.key)
     bits = jax.random.bits(key_act, (config.learning_starts * noise_per_step(config),))  # flat, see row_noise
@@ -355,12 +393,14 @@ def run(config: Config, state: TrainState, num_rows: int) -> tuple[TrainState, M
 
 
 def evaluate(config: Config, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:
-    """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4)).
+    """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4)). The policy is
+    ``policy_params(state)``: the best row's with ``keep_best``, else the last.
 
     On random maps: means over the validation maps (``length_ratio`` over the maps whose
     walk succeeds, nan if none), and Q of shape (M, H, W, 4).
     """
-    return parts(config).source.evaluate(functools.partial(q_values, config), state)
+    handed_over = state.replace(params=policy_params(state))
+    return parts(config).source.evaluate(functools.partial(q_values, config), handed_over)
 
 
 def evaluate_maps(config: Config, params, maps: EnvParams) -> tuple[planning.Evaluation, chex.Array]:

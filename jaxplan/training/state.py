@@ -18,6 +18,17 @@ from jaxplan.env.types import EnvParams, EnvState
 
 
 @struct.dataclass
+class Best:
+    """The best metrics row's policy so far (``Config.keep_best``): its online parameters, its
+    score (the row's greedy success plus optimal rate, each a fraction of the validation maps on
+    random maps, 0 or 1 on a fixed map: in [0, 2]) and the env steps at the end of that row."""
+
+    params: Any  # online network parameters at the end of that row
+    score: chex.Array  # () float32; -inf before the first row
+    env_steps: chex.Array  # () int32; 0 before the first row
+
+
+@struct.dataclass
 class TrainState:
     """The whole carry of a run: everything needed to continue it bitwise."""
 
@@ -38,6 +49,7 @@ class TrainState:
     env_params: EnvParams | MapDistribution  # a MapDistribution on random maps
     v_star: chex.Array  # (H, W) float32, exact optimal values; (M, H, W) on random maps' eval maps
     eval_maps: Any = None  # random maps only: (M, ...) EnvParams of the validation maps
+    best: Best | None = None  # ``Config.keep_best`` only: the best row's policy (else no leaves)
 
     if TYPE_CHECKING:  # flax.struct adds ``replace``; declared for the type checker
 
@@ -110,5 +122,5 @@ class TrainResult(NamedTuple):
 
     state: TrainState  # the final carry (resumable)
     metrics: Metrics  # (num_rows,) per field
-    evaluation: planning.Evaluation  # greedy policy at the end, from the start and every cell
-    q_table: chex.Array  # (H, W, 4) learned Q at every cell at the end
+    evaluation: planning.Evaluation  # greedy policy at the end (keep_best: the best row's), start and every cell
+    q_table: chex.Array  # (H, W, 4) learned Q at every cell of that policy
