@@ -423,3 +423,18 @@ def test_experiments_wrapper_calls_main():
     text = (Path(__file__).parent.parent / "experiments" / "sweep.py").read_text()
     assert "from jaxplan.experiments.sweep import main" in text and "sys.exit(main())" in text
     assert os.path.exists(Path(__file__).parent.parent / "Makefile")
+
+
+def test_keep_best_sweeps_report_the_last_rows_policy_beside_the_kept_one(tmp_path):
+    steps = [200 * k for k in range(1, 5)]
+    args = ["--algorithms", "dqn", "--maps", "paper-5x5", "--presets", "paper", "--seeds", str(SEEDS)]
+    args += ["--steps", "1000", "--set", "log_every=200", "keep_best=true", "--out", str(tmp_path), "--no-plots"]
+    assert sweep.run(sweep.parse_args(args)).remaining == 0
+    rows = _read_csv(tmp_path / "runs.csv")
+    assert len(rows) == SEEDS
+    for r in rows:
+        assert int(r["kept_env_steps"]) in [200 + s for s in steps]  # a row's end (prefill 200 first)
+        assert int(r["last_optimal"]) <= int(r["optimal"])  # the kept row scores at least the last
+        assert 0.0 <= float(r["last_optimal_all"]) <= 1.0
+    table = (tmp_path / "by_shape.md").read_text()
+    assert "last row: optimal | last row: optimal_all |" in table and "`keep_best`" in table

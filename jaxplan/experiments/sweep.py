@@ -119,6 +119,7 @@ from jaxplan.experiments.sweep_spec import MapSpec, SweepError, SweepSpec, parse
 from jaxplan.report import sweep as tables
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train
+from jaxplan.training.evaluation import evaluate
 from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
@@ -359,6 +360,11 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
     compile_s = sum(e["seconds"] for e in events if e["kind"] == "compile")
     wall = max(call_s - compile_s, 0.0)
     evaluation, metrics = jax.device_get((result.evaluation, result.metrics))
+    last = None
+    if config.keep_best:  # what keeping the best row changed: the last row's policy, evaluated the same way
+        plain = config.replace(keep_best=False)
+        last = jax.device_get(evaluate(plain, result.state.replace(best=None))[0])
+        kept_steps = np.asarray(jax.device_get(result.state.best.env_steps))
     env_cells, env_start, env_goal = jax.device_get((env_params.cells, env_params.start, env_params.goal))
     results = []
     for j, cell in enumerate(cells):
@@ -382,6 +388,12 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
                     "diverged_row": None if diverged[i] == NEVER else int(diverged[i]),
                 }
             )
+            if last is not None:
+                rows[-1].update(
+                    kept_env_steps=int(kept_steps[j * n + i]),
+                    last_optimal=bool(np.asarray(last.optimal)[j * n + i]),
+                    last_optimal_all=_f32(np.asarray(last.optimal_all)[j * n + i]),
+                )
         curves = {"env_steps": met["env_steps"][0].tolist()}
         for f in CURVE_FIELDS:
             x = met[f].astype(np.float64)

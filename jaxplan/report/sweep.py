@@ -22,7 +22,17 @@ BOOTSTRAP_SAMPLES = 2000
 # Per-seed columns of runs.csv after the axes and ``seed``, and the aggregated ones.
 EVAL_FIELDS = ("success", "optimal", "length", "length_ratio", "success_all", "optimal_all", "hazard_all")
 FINAL_FIELDS = ("bias_mean", "bias_start", "loss")
-RUN_FIELDS = (*EVAL_FIELDS, *FINAL_FIELDS, "steps_to_optimal", "diverged_row", "total_steps", "wall_s", "compile_s")
+KEPT_FIELDS = ("kept_env_steps", "last_optimal", "last_optimal_all")  # keep_best runs: the kept row, the last's
+RUN_FIELDS = (
+    *EVAL_FIELDS,
+    *FINAL_FIELDS,
+    "steps_to_optimal",
+    "diverged_row",
+    *KEPT_FIELDS,
+    "total_steps",
+    "wall_s",
+    "compile_s",
+)
 AGG_FIELDS = (
     "success",
     "optimal",
@@ -151,8 +161,9 @@ def shape_table(cells: list, results: dict[str, dict], axis_names: list[str]) ->
             key = (f"{cell.map.shape[0]}x{cell.map.shape[1]}", *(axes[a] for a in axis_names if a != "map"))
             groups.setdefault(key, []).append(cell)
     others = [a for a in axis_names if a != "map"]
+    kept = any("last_optimal" in r for g in groups.values() for c in g for r in results[c.hash]["rows"])
     head = ["shape", *others, "maps", "runs", "optimal", "optimal_all", "success", "budget", "steps_to_optimal"]
-    head += ["diverged", "wall_s"]
+    head += ["diverged", "wall_s"] + (["last row: optimal", "last row: optimal_all"] if kept else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, group in sorted(groups.items(), key=lambda kv: (int(kv[0][0].split("x")[0]), kv[0][1:])):
         rows = [r for c in group for r in results[c.hash]["rows"]]
@@ -169,6 +180,10 @@ def shape_table(cells: list, results: dict[str, dict], axis_names: list[str]) ->
         cols.append(f"{np.median(steps):.0f} (n={len(steps)})" if steps else "–")
         cols.append(str(diverged))
         cols.append(f"{sum(results[c.hash]['timing']['wall_s'] for c in group):.1f}")
+        if kept:  # keep_best: the last row's policy beside the kept one ("–" for runs without it)
+            last = [r for r in rows if "last_optimal" in r]
+            cols.append(f"{np.mean([float(r['last_optimal']) for r in last]):.3f}" if last else "–")
+            cols.append(f"{np.mean([r['last_optimal_all'] for r in last]):.3f}" if last else "–")
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"
 
@@ -296,7 +311,8 @@ def write_tables(
         " (mean [95% bootstrap interval] over runs); `optimal_all`: mean fraction of free cells walked"
         " optimally; `budget`: total_steps (env steps); `steps_to_optimal`: median env steps to the"
         " first optimal greedy path (over the runs that reached one); `wall_s`: training time"
-        " (compiles excluded).\n\n"
+        " (compiles excluded); with `keep_best`, `last row: ...` gives the same rates for the last row's"
+        " policy, where the columns before them are the kept (best) row's.\n\n"
     )
     atomic_write(out / "by_shape.md", by_shape + shape_table(cells, results, axis_names))
     paths += [out / "aggregate.csv", out / "aggregate.md", out / "by_shape.md"]
