@@ -295,6 +295,8 @@ SHORT_MARGIN = 0.10
         ["--lr", "0"],
         ["--lr", "fast"],
         ["--lr", "nan"],
+        ["--lr-decay-to", "1.5"],
+        ["--lr-decay-to", "-0.1"],
         ["--network", "transformer"],
         ["--bogus"],
     ],
@@ -322,6 +324,9 @@ def test_settings_defaults_and_quick():
     assert abs(cfg.total_steps - S.default_steps((8, 8))) <= cfg.log_every / 2 and abs(cfg.num_rows - S.ROWS) <= 4
     assert cfg.eps_decay_steps == cfg.total_steps  # epsilon anneals over the whole run
     assert cfg.lr == S.RECIPE["lr"] and S.training_config("dueling", (8, 8), S.parse_args(["--lr", "5e-4"])).lr == 5e-4
+    assert cfg.lr_decay_to == 1.0 and not cfg.keep_best  # the recipe: a constant rate, the last row's network
+    tuned = S.training_config("dqn", (8, 8), S.parse_args(["--lr-decay-to", "0.1", "--keep-best"]))
+    assert tuned.lr_decay_to == 0.1 and tuned.keep_best
 
 
 def _run(*args, timeout=900):
@@ -334,7 +339,8 @@ def _run(*args, timeout=900):
 def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     out = tmp_path / "gen"
     cache = request.config.cache.mkdir("jaxplan-xla")
-    args = ("--quick", "--out", str(out), "--cache-dir", str(cache), "--eval-sizes", "8x8", "--lr", "2e-3")
+    args = ("--quick", "--out", str(out), "--cache-dir", str(cache), "--eval-sizes", "8x8")
+    args += ("--lr", "2e-3", "--keep-best")
     proc = _run(*args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     names = {p.name for p in out.iterdir()}
@@ -365,6 +371,12 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     assert "**Target**" in summary and "What limited it" in summary and "## Size generalization" in summary
     assert "Tamar et al., 2016" in summary and "| this run: " in summary
     assert doc["recipe"]["lr"] == 2e-3 and "Adam lr 0.002," in summary  # --lr, as trained
+    for a in e["algorithms"].values():  # keep_best: each seed's kept row, the last row's score beside it
+        k = a["kept_policy"]
+        assert len(k["env_steps"]) == 2 and set(k["env_steps"]) <= set(a["curves"]["env_steps"])
+        assert len(k["last_row_per_seed"]) == 2 and all(0.0 <= v <= 2.0 for v in k["validation_score"])
+    assert "Policy kept (`keep_best`)" in summary
+    assert e["leak_check"]["validation_maps"] == 100 and 0 <= e["leak_check"]["validation_coinciding"] <= 100
     trained = [json.loads(c.read_text())["identity"]["config"] for c in (out / "cells").glob("random-*.json")]
     assert len(trained) == len(S.ALGORITHMS) and all(c["lr"] == 2e-3 for c in trained)
     assert "generalize: [" in proc.stderr  # the progress lines

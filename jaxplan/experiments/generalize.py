@@ -11,7 +11,8 @@ Usage::
     python experiments/generalize.py [--algorithms dqn,double,dueling,double_dueling]
         [--sizes 5x5,8x8] [--seeds 4] [--steps N] [--walls 0.2] [--hazards 0.1]
         [--test-maps 1000] [--network vin] [--hidden 64] [--out results/generalize]
-        [--eval-sizes 16x16,24x24] [--quick] [--seed 0] [--workers 2] [--no-baseline]
+        [--eval-sizes 16x16,24x24] [--lr 1e-3] [--lr-decay-to 1] [--keep-best] [--quick] [--seed 0]
+        [--workers 2] [--no-baseline]
         [--cache-dir DIR | --no-cache]
 
 What it does, per map size:
@@ -28,8 +29,10 @@ What it does, per map size:
    observation; the network measured fastest to learn on this CPU, see ``RECIPE``), seeds
    vmapped in one program (sharded over ``--workers`` CPU devices), curves of the greedy
    success / optimal rate on the trainer's validation maps every metrics row.
-3. Evaluation of every seed's final network on every held-out map with
-   ``Trainer.evaluate_maps``: success, hazard hit, path length and its ratio to BFS; and on
+3. Evaluation of every seed's network on every held-out map (``evaluation.evaluate_on_maps``)
+   (with ``--keep-best``: the network of the seed's best metrics row on the
+   trainer's validation maps, the last row's scored beside it in ``kept_policy``): success,
+   hazard hit, path length and its ratio to BFS; and on
    maps the seed actually trained on (its last map pool), which separates a generalisation gap
    from a failure to fit at all.
 4. Baselines: the paper's fixed-map agent, trained on ``paper-5x5`` alone with
@@ -107,7 +110,7 @@ from jaxplan.experiments.runner import (
     run_main,
 )
 from jaxplan.report import generalize as report
-from jaxplan.training import evaluation
+from jaxplan.training import evaluation, loop
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger, clock
@@ -220,8 +223,18 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
     t0 = time.perf_counter()
     dist = training_distribution(cfg)
     result, train_s = _train(cell, settings, devices, progress, env_params=dist)
-    params = result.state.params
+    params = loop.policy_params(result.state)  # with keep_best: each seed's best validation row
     ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
+    kept: dict[str, Any] = {}
+    if cfg.keep_best:  # what the choice changed: the last row's policy on the same held-out maps
+        last = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params())
+        kept = {
+            "kept": {
+                "env_steps": np.asarray(result.state.best.env_steps).tolist(),
+                "score": np.asarray(result.state.best.score).round(5).tolist(),
+                "last_row": heldout.encode({**last, "paths": []}),
+            }
+        }
     # Maps this seed trained on: the pool of its last metrics row, the first ``pool_next`` used.
     pool = result.state.env_state.pool
     used = np.minimum(np.asarray(result.state.env_state.pool_next), pool.cells.shape[1])
@@ -246,6 +259,7 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
         "seen": seen,
         "fresh_train": fresh,
         "curves": _curves(result.metrics),
+        **kept,
         "timing": {"train_s": round(train_s, 2), "wall_s": round(time.perf_counter() - t0, 2)},
     }, jax.device_get(params)
 
@@ -312,7 +326,8 @@ def run_paper_cell(cell: Cell, settings: Settings, test_sets: dict[str, MapSet],
     heldout_scores = {}
     for name, ts in test_sets.items():
         if ts.shape == cfg.map_shape:
-            ev = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params(), heldout.gallery_indices(ts.bfs))
+            params = loop.policy_params(result.state)
+            ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
             heldout_scores[name] = heldout.encode(ev)
     own = jax.device_get(result.evaluation)
     return {
@@ -501,6 +516,8 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
             "network": settings.network,
             "hidden": list(settings.hidden),
             "lr": settings.lr,
+            "lr_decay_to": settings.lr_decay_to,
+            "keep_best": settings.keep_best,
             "train_freq": {size_name(sh): train_freq_for(sh) for sh in settings.sizes},
             "target_env_steps": TARGET_ENV_STEPS,
             "eps_fraction": EPS_FRACTION,
@@ -556,6 +573,17 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
                     if seen.get("maps"):
                         seen_r = heldout.per_seed_rates(*heldout.decode(seen), np.asarray(seen["bfs"]))
                         other["seen_maps"]["gap_vs_fresh_train"] = ci(seen_r["success"] - r["success"])
+                if "kept" in data:  # keep_best: each seed's best validation row, against its last
+                    k = data["kept"]
+                    last = heldout.decode(k["last_row"])[0].mean(axis=1)
+                    other["kept_policy"] = {
+                        "rule": "each seed's best metrics row by validation success + optimal rate (ties: later)",
+                        "env_steps": k["env_steps"],
+                        "validation_score": k["score"],
+                        "last_row_success": ci(last),
+                        "last_row_per_seed": last.round(4).tolist(),
+                        "gain": ci(held - last),
+                    }
                 curves = data["curves"]
                 fresh = [v for row in curves["fresh_maps"] for v in row if v is not None]
                 entry["algorithms"][cell.algorithm] = {

@@ -85,6 +85,8 @@ RECIPE: dict[str, Any] = dict(
     eps_start=1.0,
     eps_end=0.2,
     num_eval_maps=100,
+    keep_best=False,
+    lr_decay_to=1.0,
 )
 TARGET_ENV_STEPS = 8_000  # env steps between hard target copies (target_period * train_freq)
 # A small penalty for bumping into a wall or the border: the optimal policy is unchanged (a
@@ -135,6 +137,8 @@ class Settings:
     network: str = RECIPE["network"]
     hidden: tuple[int, ...] = RECIPE["hidden"]
     lr: float = RECIPE["lr"]
+    lr_decay_to: float = RECIPE["lr_decay_to"]
+    keep_best: bool = RECIPE["keep_best"]
     rows: int = ROWS
     out: str = DEFAULT_OUT
     quick: bool = False
@@ -194,6 +198,19 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"Adam learning rate of the random-map agents (default {RECIPE['lr']:g}; the fixed-map baseline"
         " keeps its preset's)",
     )
+    p.add_argument(
+        "--lr-decay-to",
+        type=float,  # the config's rule ([0, 1]) is checked with every training config below
+        default=RECIPE["lr_decay_to"],
+        help="final fraction of the learning rate, reached by a cosine over the run"
+        f" (default {RECIPE['lr_decay_to']:g}: constant)",
+    )
+    p.add_argument(
+        "--keep-best",
+        action="store_true",
+        help="score each seed's network at its best metrics row on the validation maps, not its last"
+        " (the last row's is scored beside it)",
+    )
     p.add_argument("--rows", type=int_at_least(1), default=None, help=f"metrics rows per run (default {ROWS})")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument(
@@ -251,6 +268,8 @@ def parse_args(argv: list[str] | None = None) -> Settings:
         network=a.network,
         hidden=coerce("hidden", a.hidden) if a.hidden else (QUICK["hidden"] if q else RECIPE["hidden"]),
         lr=a.lr,
+        lr_decay_to=a.lr_decay_to,
+        keep_best=a.keep_best or RECIPE["keep_best"],
         rows=a.rows or (QUICK["rows"] if q else ROWS),
         out=a.out,
         quick=q,
@@ -294,6 +313,8 @@ def training_config(algorithm: str, shape: tuple[int, int], settings: Settings):
         network=settings.network,
         hidden=tuple(settings.hidden),
         lr=settings.lr,
+        lr_decay_to=settings.lr_decay_to,
+        keep_best=settings.keep_best,
         total_steps=total,
         log_every=log_every,
         train_freq=freq,

@@ -77,11 +77,15 @@ def reserved_pairs(shape, start, goal) -> np.ndarray:
 
 
 def leak_check(config, dist, test: MapSet, n_train: int = LEAK_CHECK_MAPS, seed: int = 1) -> dict:
-    """Draw ``n_train`` training maps with the trainer's generator and compare with the test set."""
+    """Draw ``n_train`` training maps with the trainer's generator and compare with the test set;
+    the same for the trainer's validation maps (scored every row; what ``keep_best`` chooses by)."""
     train = MapSet.from_params(draw_training_maps(config, dist, n_train, seed))
+    validation = MapSet.from_params(map_source(config).eval_maps(dist))
     test_keys = set(test.map_keys())
     train_keys = train.map_keys()
     return {
+        "validation_maps": len(validation),
+        "validation_coinciding": sum(k in test_keys for k in validation.map_keys()),
         "train_maps_drawn": int(n_train),
         "distinct_train_maps": len(set(train_keys)),
         "test_maps": len(test),

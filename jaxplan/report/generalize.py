@@ -440,6 +440,29 @@ def _table(e: dict) -> list[str]:
     return rows
 
 
+def _kept_lines(e: dict) -> list[str]:
+    """What ``keep_best`` changed: the kept policy's held-out success against the last row's."""
+    lines = []
+    for alg, a in e["algorithms"].items():
+        k = a.get("kept_policy")
+        if not k:
+            continue
+        last = ", ".join(f"{100 * v:.1f}" for v in k["last_row_per_seed"])
+        steps = ", ".join(f"{v / 1000:g}k" for v in k["env_steps"])
+        lines.append(
+            f"- {_label(alg)}: kept the rows ending at {steps} env steps; the last row's policy would reach"
+            f" {pct(k['last_row_success'])} (per seed {last}), the kept one {pct(a['success'])}"
+            f" ({fmt_ci(k['gain'], 3)} per seed)."
+        )
+    if not lines:
+        return []
+    head = (
+        "Policy kept (`keep_best`): each seed's network at its best metrics row by the validation maps'"
+        " greedy success + optimal rate (later rows win ties), not at its last; the held-out maps played no part."
+    )
+    return [head, "", *lines, ""]
+
+
 def _bucket_table(e: dict) -> list[str]:
     agents = _with_baselines(e)
     if not agents:
@@ -603,13 +626,25 @@ def summary_markdown(doc: dict) -> str:
         "",
         f"- Training: every episode resets onto a fresh random reachable map drawn inside the compiled loop"
         f" (`map='random-HxW'`, split 'train'); observation `grid` (wall, hazard, goal, agent planes) into a"
-        f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}; Adam lr {doc['recipe']['lr']},"
-        f" discount {doc['recipe']['discount']}, hard target copy every {doc['recipe']['target_env_steps']:,} env"
+        f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}; Adam lr {doc['recipe']['lr']}"
+        + (
+            f" (a cosine down to {doc['recipe']['lr_decay_to']:g}x of it over the run),"
+            if doc["recipe"].get("lr_decay_to", 1.0) < 1.0
+            else ","
+        )
+        + f" discount {doc['recipe']['discount']}, hard target copy every {doc['recipe']['target_env_steps']:,} env"
         f" steps, buffer {doc['recipe']['buffer_size']:,}, batch {doc['recipe']['batch_size']}, one update per"
         f" {', '.join(f'{v} env steps on {k}' for k, v in doc['recipe']['train_freq'].items())}; epsilon 1 ->"
         f" {doc['recipe']['eps_end']} over {100 * doc['recipe']['eps_fraction']:.0f}% of training; wall bump reward"
         f" {doc['shaping']['reward_bump']} (the optimal policy is unchanged). Seeds are vmapped in one program"
-        " (sharded over the CPU devices). Why these settings: the RECIPE comment in"
+        " (sharded over the CPU devices)."
+        + (
+            " The network scored is each seed's at its best metrics row on the trainer's validation maps"
+            " (`keep_best`), not at its last."
+            if doc["recipe"].get("keep_best")
+            else ""
+        )
+        + " Why these settings: the RECIPE comment in"
         " jaxplan/experiments/generalize_setup.py (measured).",
         "- Scoring: the greedy walk from each map's start (at most H*W moves); success = reaches the goal; shortest"
         " path = in the BFS number of moves; path length / BFS over the maps reached. Per seed the rate over maps;"
@@ -628,13 +663,16 @@ def summary_markdown(doc: dict) -> str:
             f"Held-out set: {ts['maps']} maps ({ts['distinct']} distinct) from split 'test', key {ts['seed']},"
             f" BFS length mean {ts['bfs_mean']:.2f}, max {ts['bfs_max']}; files {', '.join(ts['files'])}."
             f" Leak check: {leak['train_maps_drawn']:,} maps drawn from the trainer's own training generator"
-            f" ({leak['distinct_train_maps']:,} distinct): {leak['coinciding_maps']} coincide with a held-out map;"
+            f" ({leak['distinct_train_maps']:,} distinct): {leak['coinciding_maps']} coincide with a held-out map"
+            f" (of the trainer's {leak.get('validation_maps', 'n/a')} validation maps,"
+            f" {leak.get('validation_coinciding', 'n/a')});"
             f" {100 * leak['test_pairs_reserved']:.0f}% of held-out (start, goal) pairs are reserved for the test"
             " split,"
             f" {100 * leak['train_pairs_reserved']:.0f}% of training pairs are.",
             "",
             *_table(e),
             "",
+            *_kept_lines(e),
             "Success by difficulty (BFS length from the start):",
             "",
             *_bucket_table(e),
