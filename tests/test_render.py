@@ -277,6 +277,7 @@ class FakeState(NamedTuple):
     params: Any
     env_params: Any
     env_steps: Any
+    best: Any = None  # a ``state.Best`` with keep_best
 
 
 def _fake_model(monkeypatch, seeds: int):
@@ -315,6 +316,20 @@ def test_render_main_from_a_saved_model(seeds, tmp_path, monkeypatch):
     assert mpimg.imread(png).shape[:2] == render.png_shape((1, 4))
     assert render_main(["--model", "model-dir", "--seed-index", "5", "--out", str(png)]) == 2
     assert render_main(["--model", "model-dir", "--map", "paper-5x5", "--out", str(png)]) == 2  # other shape
+
+
+def test_render_shows_the_kept_network_of_a_keep_best_model(monkeypatch):
+    from jaxplan.training import checkpoint, loop
+    from jaxplan.training.state import Best
+
+    config, params, env_params = _fake_model(monkeypatch, 2)
+    state = checkpoint.load_run("model-dir").state
+    swapped = jax.tree.map(lambda x: x[::-1], state.params)  # seed 0 kept seed 1's network
+    kept = state._replace(best=Best(swapped, jnp.zeros(2), jnp.zeros(2, jnp.int32)))
+    monkeypatch.setattr(checkpoint, "load_run", lambda path: checkpoint.SavedRun(config, kept, None, {}))
+    scene = render.scene_for_model("model-dir", seed_index=0)
+    expected = np.asarray(loop.q_values(config, params[1], env_params))
+    np.testing.assert_allclose(scene.q_table, expected, rtol=1e-6)
 
 
 def test_render_main_reports_a_bad_model_folder_in_one_line(capsys, tmp_path):

@@ -73,6 +73,14 @@ TARGET_RATIO = 1.10
 #   Dueling (the same config but the head), with the value and advantage sharing the hidden
 #   layer: 68.2% at 500k (0% at BFS 14+; lr 5e-4 80.8%, 3e-4 70.7%); with a hidden layer of
 #   the value's own (``ValueIterationNetwork.separate_value``, now the VIN's dueling head): 93.8%.
+# - 4 seeds per algorithm (2026-12-17, 8x8, 500k, ``--seeds 4 --keep-best``; the last row's
+#   network / each seed's best validation row's): DQN 96.0 / 95.9%, Double 89.9 / 89.8%, Dueling
+#   90.7 / 91.1%, Double+Dueling 90.2 / 89.1%. Each has one slow seed (71.9, 78.5, 79.7, 94.1%)
+#   while the others reach 91.7-97.8%, and every seed's validation success still rises over the
+#   last rows: the budget limits. Keeping the best row moved the means by -1.1 to +0.5 points (100
+#   validation maps rank the rows mostly by noise), so ``keep_best`` is off. The learning rate
+#   decayed by a cosine to 0.1x (``--lr-decay-to 0.1``, same seeds): DQN 87.5%, Double 83.3%, so
+#   a lower late rate only slows a run that is still learning.
 RECIPE: dict[str, Any] = dict(
     obs_mode="grid",
     network="vin",
