@@ -16,7 +16,9 @@ from jaxplan.config import preset
 from jaxplan.training import Metrics, loop
 from jaxplan.training.state import Best
 
-FIXED = preset("dqn", "default", map="paper-5x5", total_steps=5000, log_every=500, exploring_starts=False)
+FIXED = preset(
+    "dqn", "default", map="paper-5x5", total_steps=5000, log_every=500, exploring_starts=False, keep_best=False
+)
 # A small MLP on random 5x5 maps, scored on 16 validation maps: its validation rate moves up
 # and down from row to row, so the best row is often not the current one.
 RANDOM = preset(
