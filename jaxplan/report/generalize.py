@@ -59,6 +59,15 @@ def pct(ci: dict | None) -> str:
     return f"{100 * ci['value']:.1f}% [{100 * ci['lo']:.1f}, {100 * ci['hi']:.1f}]"
 
 
+def _points(ci: dict | None) -> str:
+    """A difference of rates in percentage points, signed, with its interval."""
+    if not ci or ci.get("value") is None:
+        return "n/a"
+    if ci.get("lo") is None or ci.get("hi") is None or ci["lo"] == ci["hi"]:
+        return f"{100 * ci['value']:+.1f}"
+    return f"{100 * ci['value']:+.1f} [{100 * ci['lo']:+.1f}, {100 * ci['hi']:+.1f}]"
+
+
 def fmt_ci(ci: dict | None, digits: int = 2) -> str:
     if not ci or ci.get("value") is None:
         return "n/a"
@@ -452,7 +461,7 @@ def _kept_lines(e: dict) -> list[str]:
         lines.append(
             f"- {_label(alg)}: kept the rows ending at {steps} env steps; the last row's policy would reach"
             f" {pct(k['last_row_success'])} (per seed {last}), the kept one {pct(a['success'])}"
-            f" ({fmt_ci(k['gain'], 3)} per seed)."
+            f" ({_points(k['gain'])} points per seed)."
         )
     if not lines:
         return []
