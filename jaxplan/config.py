@@ -348,9 +348,12 @@ _PAPER = dict(
 # 0.87 to 1.00, on its 8x8 maps from 0.87 to 0.98, the rate from the start staying 0.97-1.00.
 # keep_best hands over each seed's best metrics row: on the suite's 8x8 and 10x10 maps (16 seeds,
 # 1,024 runs of the four DQN variants) every run had an optimal greedy path at some row, and the
-# 2-5% that ended non-optimal had lost it later. The rows rank exactly on the user's own map; on
-# random maps they rank by a sample of validation maps, and there it bought nothing (8x8, 4 seeds,
-# 1,000 held-out maps: DQN 95.9% against 96.0% for the last row, Double 89.8 / 89.9%), so it is off.
+# 2-5% that ended non-optimal had lost it later; on its 12x12 maps (16 seeds, 128 runs each of DQN
+# and Double) the kept policy is optimal from the start in 100% of runs against 93.0% for the last
+# row, and from every free cell 97.3 / 98.1% against 96.9 / 97.2%. The rows rank exactly on the
+# user's own map; on random maps they rank by a sample of validation maps, and there it bought
+# nothing (8x8, 4 seeds, 1,000 held-out maps: DQN 95.9% against 96.0% for the last row, Double
+# 89.8 / 89.9%), so it is off there.
 _DEFAULT = dict(
     obs_mode="onehot",
     network="mlp",
