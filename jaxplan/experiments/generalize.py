@@ -324,9 +324,9 @@ def run_paper_cell(cell: Cell, settings: Settings, test_sets: dict[str, MapSet],
     t0 = time.perf_counter()
     result, train_s = _train(cell, settings, devices, progress)
     heldout_scores = {}
+    params = loop.policy_params(result.state)
     for name, ts in test_sets.items():
         if ts.shape == cfg.map_shape:
-            params = loop.policy_params(result.state)
             ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
             heldout_scores[name] = heldout.encode(ev)
     own = jax.device_get(result.evaluation)

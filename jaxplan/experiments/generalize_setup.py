@@ -216,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--keep-best",
         action="store_true",
+        default=RECIPE["keep_best"],
         help="score each seed's network at its best metrics row on the validation maps, not its last"
         " (the last row's is scored beside it)",
     )
@@ -277,7 +278,7 @@ def parse_args(argv: list[str] | None = None) -> Settings:
         hidden=coerce("hidden", a.hidden) if a.hidden else (QUICK["hidden"] if q else RECIPE["hidden"]),
         lr=a.lr,
         lr_decay_to=a.lr_decay_to,
-        keep_best=a.keep_best or RECIPE["keep_best"],
+        keep_best=a.keep_best,
         rows=a.rows or (QUICK["rows"] if q else ROWS),
         out=a.out,
         quick=q,

@@ -51,21 +51,22 @@ def _v(ci: dict | None) -> float:
     return math.nan if not ci or ci.get("value") is None else float(ci["value"])
 
 
-def pct(ci: dict | None) -> str:
+def _hundredfold(ci: dict | None, spec: str, unit: str) -> str:
+    """A rate's interval times 100: ``value{unit} [lo, hi]`` (``spec`` formats each number)."""
     if not ci or ci.get("value") is None:
         return "n/a"
     if ci.get("lo") is None or ci.get("hi") is None or ci["lo"] == ci["hi"]:
-        return f"{100 * ci['value']:.1f}%"
-    return f"{100 * ci['value']:.1f}% [{100 * ci['lo']:.1f}, {100 * ci['hi']:.1f}]"
+        return f"{100 * ci['value']:{spec}}{unit}"
+    return f"{100 * ci['value']:{spec}}{unit} [{100 * ci['lo']:{spec}}, {100 * ci['hi']:{spec}}]"
+
+
+def pct(ci: dict | None) -> str:
+    return _hundredfold(ci, ".1f", "%")
 
 
 def _points(ci: dict | None) -> str:
     """A difference of rates in percentage points, signed, with its interval."""
-    if not ci or ci.get("value") is None:
-        return "n/a"
-    if ci.get("lo") is None or ci.get("hi") is None or ci["lo"] == ci["hi"]:
-        return f"{100 * ci['value']:+.1f}"
-    return f"{100 * ci['value']:+.1f} [{100 * ci['lo']:+.1f}, {100 * ci['hi']:+.1f}]"
+    return _hundredfold(ci, "+.1f", "")
 
 
 def fmt_ci(ci: dict | None, digits: int = 2) -> str:
