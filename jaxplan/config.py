@@ -90,7 +90,7 @@ class Config:
     hazard_density: float = 0.1  # random maps only: probability that a cell is a hazard
     num_eval_maps: int = 64  # random maps only: held-out validation maps scored every row
     exploring_starts: bool = False  # fixed maps: training episodes after the first start at a uniform free cell
-    keep_best: bool = False  # the policy kept is the best metrics row's (greedy validation score), not the last
+    keep_best: bool = False  # the policy kept is the best metrics row's (loop.row_score), not the last
     lr_decay_to: float = 1.0  # lr falls by a cosine to lr * lr_decay_to over the run's updates; 1 = constant
 
     def __post_init__(self):

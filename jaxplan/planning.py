@@ -242,3 +242,28 @@ def evaluate_policy(policy, params: EnvParams) -> Evaluation:
         optimal_all=(optimal_each & eligible).sum() / n,
         hazard_all=(walks.hit_hazard & eligible).sum() / n,
     )
+
+
+def optimal_walks(policy: chex.Array, params: EnvParams, dist: chex.Array | None = None) -> chex.Array:
+    """(H, W) bool: the greedy walk of ``policy`` (a Q table (H, W, 4), ties to the lowest action,
+    or an action table (H, W) int) from each cell reaches the goal in its BFS number of moves
+    (``dist``, default ``bfs_distances(params)``); False where ``dist`` <= 0.
+
+    The per-cell test of ``evaluate_policy`` without its H*W rollouts: a walk is that short iff
+    every move lowers the BFS distance by one, so each cell points to the cell its move enters
+    when the move does (the goal to itself, every other cell to a sink) and ceil(log2(H*W))
+    pointer doublings follow every walk to its end.
+    """
+    h, w = params.cells.shape
+    n = h * w
+    dist = bfs_distances(params) if dist is None else dist
+    table = jnp.argmax(policy, axis=-1) if policy.ndim == 3 else policy
+    entered = jnp.take_along_axis(transition_table(params).pos, table[..., None, None], axis=2)[..., 0, :]
+    d = dist.ravel()
+    nxt = (entered[..., 0] * w + entered[..., 1]).ravel()  # (H*W,) flat index of the cell entered
+    goal = params.goal[0] * w + params.goal[1]
+    pointer = jnp.where((d > 0) & (d[nxt] == d - 1), nxt, n)  # n: the sink
+    pointer = jnp.append(jnp.where(jnp.arange(n) == goal, goal, pointer), n)  # (H*W + 1,)
+    for _ in range(max(1, (n - 1).bit_length())):  # 2**k >= H*W - 1 >= every BFS distance
+        pointer = pointer[pointer]
+    return (pointer[:n] == goal).reshape(h, w) & (dist > 0)

@@ -1,8 +1,9 @@
-"""``Config.keep_best``: a run hands over the policy of its best metrics row (greedy success +
-optimal rate from the start, on the validation maps of a random-map run; later rows win ties)
-instead of its last, and changes nothing else: the rows, the carry's own parameters and a
-resumed run are those of a run without it."""
+"""``Config.keep_best``: a run hands over the policy of its best metrics row (greedy success and
+optimality from the start plus the optimal rate from every free cell, means over the validation
+maps of a random-map run; later rows win ties) instead of its last, and changes nothing else: the
+rows, the carry's own parameters and a resumed run are those of a run without it."""
 
+import functools
 from types import SimpleNamespace
 
 import jax
@@ -14,7 +15,7 @@ from helpers import assert_bitwise
 import jaxplan
 from jaxplan.config import preset
 from jaxplan.training import Metrics, loop
-from jaxplan.training.state import Best
+from jaxplan.training.state import Best, Scores
 
 FIXED = preset(
     "dqn", "default", map="paper-5x5", total_steps=5000, log_every=500, exploring_starts=False, keep_best=False
@@ -35,16 +36,11 @@ RANDOM = preset(
 )
 
 
-def _row(success: float, optimal: float, env_steps: int) -> Metrics:
-    zeros = {f: jnp.zeros(()) for f in Metrics._fields}
-    return Metrics(
-        **{
-            **zeros,
-            "greedy_success": jnp.float32(success),
-            "greedy_optimal": jnp.float32(optimal),
-            "env_steps": jnp.int32(env_steps),
-        }
-    )
+def _row(success: float, optimal: float, optimal_all: float) -> Scores:
+    """A row's greedy scores with the fields ``row_score`` reads; the rest zero."""
+    zeros = {f: jnp.zeros(()) for f in Scores._fields}
+    given = {"success": success, "optimal": optimal, "optimal_all": optimal_all}
+    return Scores(**{**zeros, **{f: jnp.float32(v) for f, v in given.items()}})
 
 
 def _expected_best(scores) -> list[int]:
@@ -58,30 +54,43 @@ def _expected_best(scores) -> list[int]:
 
 
 def test_keep_better_by_hand_ties_go_to_the_later_row():
-    success = [0.0, 1.0, 1.0, 0.5, 1.0, 0.75]
-    optimal = [0.0, 0.0, 1.0, 0.5, 1.0, 0.75]  # scores 0, 1, 2, 1, 2, 1.5
+    success = [0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    optimal = [0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0]
+    optimal_all = [0.0, 0.5, 0.25, 0.9, 0.25, 0.75, 0.5]  # scores 0, 1.5, 2.25, 1.9, 2.25, 2.75, 2.5
     best = Best(params={"w": jnp.float32(-1.0)}, score=jnp.float32(-jnp.inf), env_steps=jnp.int32(0))
     kept = []
-    for i, (s, o) in enumerate(zip(success, optimal, strict=True)):
-        state = SimpleNamespace(params={"w": jnp.float32(i)}, best=best)
-        best = loop.keep_better(state, _row(s, o, 100 * (i + 1)))
+    for i, row in enumerate(zip(success, optimal, optimal_all, strict=True)):
+        state = SimpleNamespace(params={"w": jnp.float32(i)}, best=best, env_steps=jnp.int32(100 * (i + 1)))
+        best = loop.keep_better(state, _row(*row))
         kept.append((float(best.params["w"]), int(best.env_steps), float(best.score)))
-    assert kept == [(0, 100, 0.0), (1, 200, 1.0), (2, 300, 2.0), (2, 300, 2.0), (4, 500, 2.0), (4, 500, 2.0)]
+    # Row 3 walks more free cells optimally than row 2 but not the start's path: row 2 stays.
+    assert kept == [
+        (0, 100, 0.0),
+        (1, 200, 1.5),
+        (2, 300, 2.25),
+        (2, 300, 2.25),
+        (4, 500, 2.25),
+        (5, 600, 2.75),
+        (5, 600, 2.75),
+    ]
 
 
 def test_row_by_row_the_kept_params_are_those_of_the_best_row_so_far():
     step = jax.jit(lambda s: loop.run(RANDOM, s, 1))
+    source, q_fn = loop.parts(RANDOM).source, functools.partial(loop.q_values, RANDOM)
+    score = jax.jit(lambda s: loop.row_score(source.scores(q_fn, s)[0]))
     state = jax.jit(lambda k: loop.init(RANDOM, k))(jax.random.key(3))
     params, scores, not_current = [], [], 0
     for _ in range(RANDOM.num_rows):
-        state, m = step(state)
+        state, _ = step(state)
         params.append(state.params)
-        scores.append(float(loop.row_score(jax.tree.map(lambda x: x[0], m))))
+        scores.append(float(score(state)))  # the row's own policy, scored as the loop does
         k = _expected_best(scores)[-1]
         assert_bitwise(state.best.params, params[k])
-        assert float(state.best.score) == scores[k]
+        np.testing.assert_allclose(float(state.best.score), scores[k], rtol=1e-6)
         not_current += k != len(scores) - 1
     assert not_current > 0, f"every row was the best so far ({scores}): the test shows nothing"
+    assert len(set(scores)) > 2, f"the score hardly moves ({scores}): the test shows little"
     assert_bitwise(loop.policy_params(state), params[_expected_best(scores)[-1]])
 
 
@@ -96,13 +105,18 @@ def test_keep_best_changes_no_row_and_hands_over_the_best_rows_policy(fixed_pair
     for f in Metrics._fields:
         np.testing.assert_array_equal(getattr(kept.metrics, f), getattr(plain.metrics, f), err_msg=f)
     assert_bitwise(kept.state.params, plain.state.params)  # the carry continues from the last row
-    scores = np.asarray(loop.row_score(kept.metrics))
-    rows = [_expected_best(s)[-1] for s in scores]
     env_steps = np.asarray(kept.metrics.env_steps)
-    assert np.asarray(kept.state.best.env_steps).tolist() == [int(env_steps[i, r]) for i, r in enumerate(rows)]
-    # The handed-over evaluation is the kept row's: its walk from the start is that row's.
-    optimal_then = np.asarray(kept.metrics.greedy_optimal)[np.arange(4), rows]
-    np.testing.assert_array_equal(np.asarray(kept.evaluation.optimal), optimal_then)
+    rows = [env_steps[i].tolist().index(s) for i, s in enumerate(np.asarray(kept.state.best.env_steps))]
+    # The handed-over evaluation is the kept row's: its walk from the start is that row's, its
+    # score the one kept, and no row's walk from the start beat it.
+    seeds = np.arange(4)
+    for field in ("greedy_optimal", "greedy_success"):
+        then = np.asarray(getattr(kept.metrics, field))[seeds, rows]
+        np.testing.assert_array_equal(np.asarray(getattr(kept.evaluation, field.removeprefix("greedy_"))), then)
+    kept_score = np.asarray(kept.state.best.score)
+    np.testing.assert_allclose(np.asarray(loop.row_score(kept.evaluation)), kept_score, rtol=1e-6)
+    start_scores = np.asarray(kept.metrics.greedy_success, float) + np.asarray(kept.metrics.greedy_optimal, float)
+    assert (start_scores.max(axis=1) <= start_scores[seeds, rows]).all()
     assert plain.state.best is None
 
 

@@ -226,6 +226,54 @@ def test_greedy_rollout__stops_at_a_hazard_and_respects_max_steps():
     assert int(walk.length) == 7 and walk.path.shape == (8, 2) and not bool(walk.reached_goal)
 
 
+optimal_walks = jax.jit(planning.optimal_walks)
+
+
+def walked_optimally(table, params):
+    """Per cell, by one greedy rollout each: reached the goal in its BFS number of moves (H, W)."""
+    h, w = params.cells.shape
+    dist = np.asarray(bfs(params))
+    out = np.zeros((h, w), bool)
+    for r in range(h):
+        for c in range(w):
+            walk = rollout(table, params, jnp.array([r, c], jnp.int32))
+            out[r, c] = dist[r, c] > 0 and bool(walk.reached_goal) and int(walk.length) == dist[r, c]
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(layout=layouts(), data=st.data())
+def test_optimal_walks__agree_with_a_rollout_from_every_cell(layout, data):
+    cells, start, goal = layout
+    params = make_env_params(cells, start, goal)
+    h, w = cells.shape
+    # Q*'s greedy table with some cells' moves replaced: walks through them stop being optimal.
+    table = np.asarray(jnp.argmax(value_iteration(params, 0.9).q, axis=-1)).astype(np.int32)
+    changed = data.draw(st.lists(st.booleans(), min_size=h * w, max_size=h * w))
+    moves = data.draw(st.lists(st.integers(0, 3), min_size=h * w, max_size=h * w))
+    table = np.where(np.reshape(changed, (h, w)), np.reshape(moves, (h, w)), table).astype(np.int32)
+    got = np.asarray(optimal_walks(jnp.asarray(table), params))
+    np.testing.assert_array_equal(got, walked_optimally(jnp.asarray(table), params))
+    # evaluate_policy's rate is the same test over its eligible cells.
+    eligible = (cells == ref.EMPTY) & (np.asarray(bfs(params)) > 0)
+    rate = float(evaluate(jnp.asarray(table), params).optimal_all)
+    assert rate == pytest.approx(got[eligible].sum() / max(eligible.sum(), 1))
+
+
+def test_optimal_walks__by_hand_on_the_tutorial_map():
+    params = make_params("tutorial-4x4")  # goal (2, 2), a hazard at (1, 2)
+    q = value_iteration(params, 0.9).q
+    assert np.asarray(optimal_walks(q, params)).sum() == int((np.asarray(bfs(params)) > 0).sum())
+    table = np.asarray(jnp.argmax(q, axis=-1)).astype(np.int32)
+    table[3, 2] = 3  # (3, 2), next to the goal from below, steps right: it and every walk through it fail
+    walked = np.asarray(optimal_walks(jnp.asarray(table), params))
+    assert not walked[3, 2] and walked[2, 3] and not walked[2, 2]  # the goal itself is not counted
+    np.testing.assert_array_equal(walked, walked_optimally(jnp.asarray(table), params))
+    # A Q table's ties go to the lowest action, as in greedy_rollout: all-zero Q walks up.
+    up = np.asarray(optimal_walks(jnp.zeros((4, 4), jnp.int32), params))
+    np.testing.assert_array_equal(np.asarray(optimal_walks(jnp.zeros((4, 4, 4)), params)), up)
+
+
 # --------------------------------------------------------------------------- batches of maps
 
 

@@ -577,7 +577,7 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
                     k = data["kept"]
                     last = heldout.decode(k["last_row"])[0].mean(axis=1)
                     other["kept_policy"] = {
-                        "rule": "each seed's best metrics row by validation success + optimal rate (ties: later)",
+                        "rule": "each seed's best metrics row by loop.row_score on the validation maps (ties: later)",
                         "env_steps": k["env_steps"],
                         "validation_score": k["score"],
                         "last_row_success": ci(last),

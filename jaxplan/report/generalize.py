@@ -468,7 +468,8 @@ def _kept_lines(e: dict) -> list[str]:
         return []
     head = (
         "Policy kept (`keep_best`): each seed's network at its best metrics row by the validation maps'"
-        " greedy success + optimal rate (later rows win ties), not at its last; the held-out maps played no part."
+        " greedy success + optimal rate from the start + optimal rate from every free cell (later rows win"
+        " ties), not at its last; the held-out maps played no part."
     )
     return [head, "", *lines, ""]
 

@@ -39,7 +39,7 @@ from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
 from jaxplan.training.sources import MapSource, map_source
-from jaxplan.training.state import Best, CycleNoise, Metrics, StepInfo, TrainResult, TrainState
+from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
 NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
@@ -319,26 +319,30 @@ def row(config: Config, state: TrainState, _=None) -> tuple[TrainState, Metrics]
         fresh_maps=jnp.asarray(fresh, jnp.float32),
     )
     if config.keep_best:
-        state = state.replace(best=keep_better(state, metrics))
+        state = state.replace(best=keep_better(state, scores))
     return state, metrics
 
 
-def row_score(metrics: Metrics) -> chex.Array:
-    """What ``keep_best`` ranks rows by: greedy success + optimal rate from the start (each a
-    fraction of the validation maps on random maps, 0 or 1 on a fixed map), () float32 in [0, 2]."""
-    return metrics.greedy_success.astype(jnp.float32) + metrics.greedy_optimal.astype(jnp.float32)
+def row_score(scores: Scores) -> chex.Array:
+    """What ``keep_best`` ranks rows by, () float32 in [0, 3]: the greedy walk's success and
+    optimality from the start (0 or 1 on a fixed map) plus the fraction of free cells walked
+    optimally; on random maps each is a mean over the validation maps. On a fixed map a row
+    whose walk from the start is optimal outranks one whose is not (``optimal_all`` < 1 there),
+    and among those the one optimal from more free cells wins."""
+    return sum(x.astype(jnp.float32) for x in (scores.success, scores.optimal, scores.optimal_all))
 
 
-def keep_better(state: TrainState, metrics: Metrics) -> Best:
-    """``state.best``, or the row just scored (``metrics``, its params ``state.params``) when it
-    scores at least as high: ties go to the later row, the one trained longer."""
+def keep_better(state: TrainState, scores: Scores) -> Best:
+    """``state.best``, or the row just scored (``scores`` of its params ``state.params``, at
+    ``state.env_steps``) when it scores at least as high: ties go to the later row, the one
+    trained longer."""
     best = cast(Best, state.best)
-    score = row_score(metrics)
+    score = row_score(scores)
     better = score >= best.score
     return Best(
         params=jax.tree.map(lambda new, old: jnp.where(better, new, old), state.params, best.params),
         score=jnp.where(better, score, best.score),
-        env_steps=jnp.where(better, metrics.env_steps, best.env_steps),
+        env_steps=jnp.where(better, state.env_steps, best.env_steps),
     )
 
 

@@ -28,13 +28,17 @@ QFn = Callable[[object, EnvParams], chex.Array]
 
 
 def greedy_scores(q_fn: QFn, params, maps: EnvParams, v_star: chex.Array) -> Scores:
-    """Bias against ``v_star`` (H, W) and the greedy walk from the start, on one map."""
+    """Bias against ``v_star`` (H, W), the greedy walk from the start and the rate of optimal
+    walks from every free cell (``planning.evaluate_policy``'s ``optimal_all``), on one map."""
     q_all = q_fn(params, maps)
     free = planning.nonterminal_mask(maps)
     gap = jnp.max(q_all, axis=-1) - v_star
     start = maps.start
     walk = planning.greedy_rollout(q_all, maps)
-    bfs_len = planning.bfs_distances(maps)[start[0], start[1]]
+    dist = planning.bfs_distances(maps)
+    bfs_len = dist[start[0], start[1]]
+    eligible = free & (dist > 0)
+    walked = planning.optimal_walks(q_all, maps, dist) & eligible
     return Scores(
         bias_mean=jnp.sum(jnp.where(free, gap, 0.0)) / jnp.maximum(free.sum(), 1),
         bias_start=gap[start[0], start[1]],
@@ -42,6 +46,7 @@ def greedy_scores(q_fn: QFn, params, maps: EnvParams, v_star: chex.Array) -> Sco
         success=walk.reached_goal,
         optimal=walk.reached_goal & (walk.length == bfs_len),
         length=walk.length,
+        optimal_all=walked.sum() / jnp.maximum(eligible.sum(), 1),
     )
 
 

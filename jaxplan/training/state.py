@@ -20,8 +20,8 @@ from jaxplan.env.types import EnvParams, EnvState
 @struct.dataclass
 class Best:
     """The best metrics row's policy so far (``Config.keep_best``): its online parameters, its
-    score (the row's greedy success plus optimal rate, each a fraction of the validation maps on
-    random maps, 0 or 1 on a fixed map: in [0, 2]) and the env steps at the end of that row."""
+    score (``loop.row_score``: greedy success and optimality from the start plus the optimal
+    rate from every free cell, in [0, 3]) and the env steps at the end of that row."""
 
     params: Any  # online network parameters at the end of that row
     score: chex.Array  # () float32; -inf before the first row
@@ -89,6 +89,7 @@ class Scores(NamedTuple):
     success: chex.Array  # the greedy walk from the start reaches the goal
     optimal: chex.Array  # ... in the BFS-shortest number of moves
     length: chex.Array  # moves of the greedy walk
+    optimal_all: chex.Array  # fraction of free cells walked optimally (``planning.optimal_walks``)
 
 
 class Metrics(NamedTuple):
