@@ -350,10 +350,10 @@ _PAPER = dict(
 # 1,024 runs of the four DQN variants) every run had an optimal greedy path at some row, and the
 # 2-5% that ended non-optimal had lost it later; on its 12x12 maps (16 seeds, 128 runs each of DQN
 # and Double) the kept policy is optimal from the start in 100% of runs against 93.0% for the last
-# row, and from every free cell 97.3 / 98.1% against 96.9 / 97.2% (rows ranked by the start's walk
-# alone then). Ranked also by the every-cell optimal rate (loop.row_score), the 16x16 suite maps'
-# kept policies (2 seeds, 16 runs each of DQN and Double) went from 86.5 / 90.0% of free cells
-# walked optimally to 94.9 / 98.7%, the start's path staying optimal in 100% of runs. The rows
+# row, and from every free cell 99.9 / 100.0% against 96.9 / 97.2% (97.3 / 98.1% when rows were
+# ranked by the start's walk alone; loop.row_score adds the every-cell rate). On 16x16 (4 seeds,
+# 32 runs each of the four DQN variants) the kept policies are optimal from the start in 100% of
+# runs (last row 71.9-90.6%) and from 95.7-98.2% of free cells (last row 86-90%). The rows
 # rank exactly on the user's own map; on random maps they rank by a sample of validation maps,
 # and there it bought nothing (8x8, 4 seeds, 1,000 held-out maps, ranked by the start's walk: DQN
 # 95.9% against 96.0% for the last row, Double 89.8 / 89.9%), so it is off there.
