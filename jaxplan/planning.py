@@ -220,6 +220,12 @@ class Evaluation(NamedTuple):
     hazard_all: chex.Array  # () float32, fraction of reachable free cells whose walk hits a hazard
 
 
+def scored_cells(params: EnvParams, dist: chex.Array) -> chex.Array:
+    """(H, W) bool: the cells whose greedy walks the every-cell rates count: empty cells with a
+    path to the goal (``dist`` > 0, ``dist`` from ``bfs_distances(params)``)."""
+    return nonterminal_mask(params) & (dist > 0)
+
+
 def evaluate_policy(policy, params: EnvParams) -> Evaluation:
     """Greedy rollouts of ``policy`` (as in ``greedy_rollout``) from the start and all free cells."""
     h, w = params.cells.shape
@@ -229,7 +235,7 @@ def evaluate_policy(policy, params: EnvParams) -> Evaluation:
     rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
     starts = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
     walks = jax.vmap(lambda s: greedy_rollout(policy, params, s))(starts)
-    eligible = (nonterminal_mask(params) & (dist > 0)).ravel()
+    eligible = scored_cells(params, dist).ravel()
     n = jnp.maximum(eligible.sum(), 1)
     optimal_each = walks.reached_goal & (walks.length == dist.ravel())
     return Evaluation(

@@ -37,7 +37,7 @@ def greedy_scores(q_fn: QFn, params, maps: EnvParams, v_star: chex.Array) -> Sco
     walk = planning.greedy_rollout(q_all, maps)
     dist = planning.bfs_distances(maps)
     bfs_len = dist[start[0], start[1]]
-    eligible = free & (dist > 0)
+    eligible = planning.scored_cells(maps, dist)
     walked = planning.optimal_walks(q_all, maps, dist) & eligible
     return Scores(
         bias_mean=jnp.sum(jnp.where(free, gap, 0.0)) / jnp.maximum(free.sum(), 1),
