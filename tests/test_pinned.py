@@ -168,6 +168,18 @@ PINNED_EPYC_AVX2 = {
 PINNED = PINNED_EPYC_AVX2 if CPU_KIND == "epyc-avx2" else PINNED_ORIGINAL
 
 
+@pytest.fixture(autouse=True)
+def xla_defaults(monkeypatch):
+    """Every case as pinned: compiled with XLA's default options. Since the pins, programs of
+    small networks (the paper preset, small Q tables) compile with XLA:CPU's elemental emitters
+    (``programs.ELEMENTAL_EMITTERS``), which round the paper case's ``bias_mean`` metric
+    differently (1e-7) and change nothing else; ``test_programs.py`` checks that against these
+    programs. The switch reaches the CLI and comparison subprocesses through the environment."""
+    from jaxplan.training.programs import XLA_DEFAULTS_ENV
+
+    monkeypatch.setenv(XLA_DEFAULTS_ENV, "1")
+
+
 @pytest.fixture
 def vin_reference(monkeypatch):
     """The value iteration network's plain reference steps, for this test only."""

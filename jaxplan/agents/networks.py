@@ -84,6 +84,16 @@ def _dense(features: int, kernel_init, bias_init, name: str | None = None) -> nn
     return nn.Dense(features, kernel_init=kernel_init, bias_init=bias_init, dot_general=_dense_dot_general, name=name)
 
 
+def small_kernels(params) -> bool:
+    """Whether every weight of ``params`` (a pytree of arrays or ``jax.ShapeDtypeStruct``) is a
+    vector or a matrix of at most ``SMALL_KERNEL_ENTRIES`` entries: a network of small layers
+    only, like the ``paper`` preset's MLP (every dense layer taking ``_small_matmul``) or a Q table
+    of at most 64 cells. False for the ``default`` 64x64 MLP, convolutions and the value
+    iteration network."""
+    shapes = [tuple(x.shape) for x in jax.tree.leaves(params)]
+    return all(len(s) <= 1 or (len(s) == 2 and math.prod(s) <= SMALL_KERNEL_ENTRIES) for s in shapes)
+
+
 LECUN_TRUNCATION = 2.0  # lecun_normal: a normal truncated at +-2 standard deviations
 LECUN_STD_CORRECTION = 0.87962566103423978  # std of N(0, 1) truncated to [-2, 2]
 

@@ -41,6 +41,7 @@ from jaxplan.experiments.generalize_setup import Settings, training_config
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.files import atomic_write
+from jaxplan.training.programs import XLA_DEFAULTS_ENV
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
 
 NAME_WIDTH = 37  # characters of the workload column (the longest name)
@@ -54,9 +55,11 @@ WORKLOADS = (
     # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
     # cached (train, compiled from a warm persistent cache), stored (cached, and traced programs
     # kept too: ``training.exported``, what the entry points do), reference (train with the value
-    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), env, loop, numpy, gemm, buffer1/4
+    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), xla-defaults (train compiled
+    # with XLA's default options: ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/xla-defaults", "xla-defaults", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm-stored", "stored", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/auto", "train", "paper", "paper-5x5", 256, AUTO),
@@ -142,6 +145,9 @@ def run_one(
     if kind == "reference":  # read when the network is made, below
         os.environ[VIN_REFERENCE_ENV] = "1"
         kind = "train"
+    if kind == "xla-defaults":  # read when the program is made, below
+        os.environ[XLA_DEFAULTS_ENV] = "1"
+        kind = "train"
     if kind == "stored":  # the entry points' settings: the persistent cache and the store beside it
         use_compilation_cache(os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
@@ -225,7 +231,7 @@ def run_one(
 
     hp, ep = loop.batch_inputs(config, seeds)
     if kind == "pure":  # the README's way to reuse the trainer: defaults closed over, keys only
-        fn = jax.jit(jax.vmap(loop.make_train(config)))
+        fn = jax.jit(jax.vmap(loop.make_train(config)), compiler_options=loop.compiler_options(config))
         args = ()
     else:
         fn = loop_program(config, "train", mesh)  # the driver's one-shot program
@@ -313,7 +319,7 @@ def main(argv=None) -> int:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
         r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        trainer = r["kind"] in ("train", "pure", "cached", "stored", "reference")
+        trainer = r["kind"] in ("train", "pure", "cached", "stored", "reference", "xla-defaults")
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
         if r.get("useful_flops"):
             r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9

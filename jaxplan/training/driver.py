@@ -87,6 +87,8 @@ def shard_seeds(batched_fn: Callable, devices: Sequence, num_args: int) -> Calla
 def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) -> Callable:
     """The vmapped (and sharded) ``train`` / ``init`` / ``run(rows)`` / ``evaluate`` / ``evaluate_on``."""
 
+    options = loop.compiler_options(config)
+
     def build():
         if what == "train":
             return shard_seeds(jax.vmap(loop.make_train(config)), devices, 3)
@@ -103,7 +105,8 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
         return shard_seeds(jax.vmap(evaluate_on), devices, 2)
 
-    return stored_program((config.static_key(), what, rows, tuple(d.id for d in devices)), build, devices)
+    key = (config.static_key(), what, rows, tuple(d.id for d in devices), repr(options))
+    return stored_program(key, build, devices, options)
 
 
 def default_chunk_rows(num_rows: int, chunks: int = DEFAULT_CHUNKS) -> int:

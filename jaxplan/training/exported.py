@@ -149,10 +149,15 @@ class ExportedProgram:
       build: makes the ``jax.jit`` program of array pytrees; with several ``devices`` every
         input and output leads with the seed axis, sharded over them.
       devices: the devices the program runs on.
+      compiler_options: ``jax.jit``'s, for the program's compile (through the store or not);
+        ``build``'s jit takes none (a nested jit cannot).
     """
 
-    def __init__(self, key: tuple, build: Callable[[], Callable], devices: Sequence):
+    def __init__(
+        self, key: tuple, build: Callable[[], Callable], devices: Sequence, compiler_options: dict | None = None
+    ):
         self.key, self.build, self.devices = key, build, list(devices)
+        self.compiler_options = compiler_options
         self._entries: dict[str, _Entry] = {}
         self._lock = threading.Lock()  # one thread traces or reads an entry; the others wait for it
 
@@ -161,10 +166,15 @@ class ExportedProgram:
         """The jitted program (made on first use)."""
         return self.build()
 
+    @functools.cached_property
+    def top(self) -> Any:
+        """``fn`` as called with the store off: with the ``compiler_options``, if any."""
+        return self.fn if self.compiler_options is None else jax.jit(self.fn, compiler_options=self.compiler_options)
+
     def __call__(self, *args):
         folder = store()
         if folder is None:
-            return self.fn(*args)
+            return self.top(*args)
         entry, leaves = self._entry(folder, args)
         return jax.tree.unflatten(entry.out_tree, entry.call(*leaves))
 
@@ -173,7 +183,7 @@ class ExportedProgram:
         trace and the XLA compile apart, as the bench does): ``.compile()`` gives a callable."""
         folder = store()
         if folder is None:
-            return _Lowered(self.fn.lower(*args), None)
+            return _Lowered(self.top.lower(*args), None)
         entry, leaves = self._entry(folder, args)
         return _Lowered(entry.call.lower(*leaves), entry)
 
@@ -218,7 +228,7 @@ class ExportedProgram:
             return exported.call(*flat_leaves)
 
         call.__name__ = call.__qualname__ = exported.fun_name  # compile logs and accounting name the program
-        return _Entry(jax.jit(call), out_tree, in_shardings)
+        return _Entry(jax.jit(call, compiler_options=self.compiler_options), out_tree, in_shardings)
 
     def _export(self, leaves: list, in_tree):
         """Trace and lower ``fn`` on flat leaves: the ``Exported`` and the outputs' structure."""
@@ -242,8 +252,11 @@ class ExportedProgram:
         return exported, out_trees[-1]
 
 
-def stored_program(key: tuple, build: Callable[[], Callable], devices: Sequence | None = None) -> Callable:
+def stored_program(
+    key: tuple, build: Callable[[], Callable], devices: Sequence | None = None, compiler_options: dict | None = None
+) -> Callable:
     """``programs.program(key, ...)`` of an ``ExportedProgram``: the one cache in memory, and
     the store on disk when one is set. ``devices``: where a sharded program runs (default: one
-    device, JAX's default)."""
-    return program(key, lambda: ExportedProgram(key, build, devices or jax.local_devices()[:1]))
+    device, JAX's default); ``compiler_options``: ``jax.jit``'s, as ``build``'s program has them."""
+    devices = devices or jax.local_devices()[:1]
+    return program(key, lambda: ExportedProgram(key, build, devices, compiler_options))

@@ -30,7 +30,7 @@ import optax
 
 from jaxplan import planning
 from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
+from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair, small_kernels
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
@@ -38,6 +38,7 @@ from jaxplan.config import Config, HyperParams
 from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
+from jaxplan.training import programs
 from jaxplan.training.sources import MapSource, map_source
 from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
 
@@ -78,6 +79,20 @@ def parts(config: Config) -> Parts:
     obs_shape = observation_shape(config.obs_mode, config.map_shape)
     network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
     return Parts(network, _optimizer(config), map_source(config), obs_shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _small_network(config: Config) -> bool:
+    p = parts(config)
+    return small_kernels(jax.eval_shape(p.network.init, jax.random.key(0), jnp.zeros(p.obs_shape)))
+
+
+def compiler_options(config: Config) -> dict | None:
+    """``jax.jit``'s ``compiler_options`` for ``config``'s programs: XLA:CPU's elemental emitters
+    for a network of small weight matrices only (``networks.small_kernels``: faster compiles, the
+    same outputs; measured in ``programs.ELEMENTAL_EMITTERS``), else ``None`` (XLA's defaults).
+    Pass them to your own ``jax.jit`` of ``make_train(config)`` to compile it as the driver does."""
+    return programs.cpu_options(programs.ELEMENTAL_EMITTERS) if _small_network(config) else None
 
 
 def as_typed_key(key) -> chex.PRNGKey:
@@ -432,6 +447,7 @@ def train_one(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = N
 def make_train(config: Config):
     """A pure ``train(key, hparams=None, env_params=None) -> TrainResult`` for ``config``.
 
-    Use it as ``jax.jit(jax.vmap(make_train(config)))(keys)``.
+    Use it as ``jax.jit(jax.vmap(make_train(config)))(keys)``; add
+    ``compiler_options=compiler_options(config)`` to compile it as the driver does.
     """
     return functools.partial(train_one, config)

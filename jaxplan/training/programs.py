@@ -1,15 +1,53 @@
 """The one cache of compiled programs: every jitted program in jaxplan (training, evaluation,
 map generation, walks) is made once per key here and kept while it is among the most recently
-used ``CACHE_SIZE``."""
+used ``CACHE_SIZE``; and the XLA options a program is compiled with (``cpu_options``)."""
 
 from __future__ import annotations
 
+import functools
+import os
 from collections import OrderedDict
 from collections.abc import Callable
 
+import jax
+
 CACHE_SIZE = 32  # programs kept; the least recently used beyond this are dropped (and freed)
 
+# XLA:CPU's MLIR fusion emitters off (``jax.jit``'s ``compiler_options``): for programs whose
+# network has only small weight matrices (``networks.small_kernels``: the ``paper`` preset's MLP,
+# all of it unrolled multiply-adds, and small Q tables) the older elemental emitters compile
+# 1.3-1.6x faster, with bitwise the same outputs. Measured 2026-12-17 on the 2-core AMD EPYC,
+# both compiled in one process and their runs alternated (``make bench``'s ``xla-defaults``
+# rows switch it off): ``paper`` at 256 seeds XLA 8.8 -> 6.8 s and 1.20x the env steps/s; its
+# dueling program at 32 seeds 11.9 -> 7.3 s, the same speed; the Q table at 32 seeds 5.9 -> 3.9 s,
+# 0.95x. Not for larger networks: the ``default`` 64x64 MLP compiled in 8.5 -> 6.7 s but ran
+# 0.89x as fast, and the value iteration network compiled slower (28 -> 38 s), ran 0.92x and
+# rounded differently. ``JAXPLAN_XLA_DEFAULTS=1`` compiles every program with XLA's defaults
+# (a switch for a debugger and the bench), read when a program is made.
+ELEMENTAL_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+XLA_DEFAULTS_ENV = "JAXPLAN_XLA_DEFAULTS"
+
 _PROGRAMS: OrderedDict[tuple, Callable] = OrderedDict()
+
+
+@functools.cache
+def _supported(options: tuple) -> bool:
+    """Whether this jaxlib's compiler takes ``options`` (one tiny compile)."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=dict(options)).lower(1.0).compile()
+    except Exception:  # noqa: BLE001 -- an option this XLA does not know: compile with its defaults
+        return False
+    return True
+
+
+def cpu_options(options: dict) -> dict | None:
+    """``options`` as ``jax.jit``'s ``compiler_options`` on the CPU backend where this XLA takes
+    them; ``None`` (XLA's defaults) on other backends or with ``$JAXPLAN_XLA_DEFAULTS`` set."""
+    if not options or os.environ.get(XLA_DEFAULTS_ENV, "") not in ("", "0"):
+        return None
+    if jax.default_backend() != "cpu" or not _supported(tuple(sorted(options.items()))):
+        return None
+    return dict(options)
 
 
 def program(key: tuple, build: Callable[[], Callable]) -> Callable:
