@@ -16,9 +16,10 @@ CACHE_SIZE = 32  # programs kept; the least recently used beyond this are droppe
 # XLA:CPU's MLIR fusion emitters off (``jax.jit``'s ``compiler_options``): for programs whose
 # network has only small weight matrices (``networks.small_kernels``: the ``paper`` preset's MLP,
 # all of it unrolled multiply-adds, and small Q tables) the older elemental emitters compile
-# 1.3-1.6x faster, with bitwise the same outputs. Measured 2026-12-17 on the 2-core AMD EPYC,
+# 1.3-1.6x faster, with bitwise the same outputs (but for one metric's last bit: ``bias_mean``,
+# a mean reduced in another order; ``tests/test_programs.py``). Measured 2026-12-17 on the 2-core AMD EPYC,
 # both compiled in one process and their runs alternated (``make bench``'s ``xla-defaults``
-# rows switch it off): ``paper`` at 256 seeds XLA 8.8 -> 6.8 s and 1.20x the env steps/s; its
+# row switches it off): ``paper`` at 256 seeds XLA 8.8 -> 6.8 s and 1.20x the env steps/s; its
 # dueling program at 32 seeds 11.9 -> 7.3 s, the same speed; the Q table at 32 seeds 5.9 -> 3.9 s,
 # 0.95x. Not for larger networks: the ``default`` 64x64 MLP compiled in 8.5 -> 6.7 s but ran
 # 0.89x as fast, and the value iteration network compiled slower (28 -> 38 s), ran 0.92x and
