@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from jaxplan.training.runtime import default_device_count
+
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "bench.py"
 
@@ -40,6 +42,7 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
         h64["useful_flops"] * h64["steps_per_s"] / 1e9 / rows["gemm/fp32/1"]["jax_gflops"]
     )
     assert rows["baseline/numpy-loop/1"]["updates"] == (1200 - 200) // 5
+    assert rows["paper-5x5/paper-h64/64/auto"]["devices_used"] == default_device_count()  # the entry points'
     assert list(tmp_path.iterdir()) == [tmp_path / "bench.json"]  # no temporary left behind
 
 

@@ -67,8 +67,10 @@ WORKLOADS = (
     ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
     *[(f"paper-5x5/paper/256/{impl}", "train", "paper", "paper-5x5", 256, 1, impl) for impl in ("rbg", "unsafe_rbg")],
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
+    ("paper-5x5/default/64/auto", "train", "default", "paper-5x5", 64, AUTO),
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
     (f"paper-5x5/{H64}/64", "train", H64, "paper-5x5", 64, 1),
+    (f"paper-5x5/{H64}/64/auto", "train", H64, "paper-5x5", 64, AUTO),
     # make generalize's default cell (2 seeds on one device; one metrics row of its default length)
     (f"random-8x8/{VIN}/2", "train", VIN, "random-8x8", 2, 1),
     (f"random-8x8/{VIN}/2/reference", "reference", VIN, "random-8x8", 2, 1),

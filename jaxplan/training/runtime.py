@@ -20,7 +20,7 @@ def default_device_count() -> int:
     """The CPU devices the entry points (CLI, ``make`` targets, experiment scripts) start:
     ``$JAXPLAN_CPU_DEVICES``, else one per core (``os.cpu_count()``). On the 2-core machine this
     was measured on, the ``paper`` preset at 256 seeds ran fastest on 2 devices (1.9x one device;
-    4 devices ran 0.88x the speed of 2; ``make bench``)."""
+    4 devices ran 0.88x the speed of 2; ``make bench``), and the 64x64 MLPs at 64 seeds 1.7-2.0x."""
     value = os.environ.get(ENV_VAR)
     if value:
         try:
