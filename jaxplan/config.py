@@ -39,7 +39,10 @@ from jaxplan.env.random_maps import distribution_problems, random_map_shape
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")  # the paper's four learners
 ALGORITHMS = (*DQN_ALGORITHMS, "tabular")
 ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}
-NETWORKS = ("mlp", "cnn", "vin", "table")
+NETWORKS = ("mlp", "cnn", "vin", "mvprop", "table")
+# Networks that plan over the whole grid: one plan per map read out at every cell, and no
+# parameter that depends on the map size (so one agent is scored on every size).
+PLANNING_NETWORKS = ("vin", "mvprop")
 LOSSES = ("mse", "huber")
 OPTIMIZERS = ("adam", "rmsprop", "sgd")
 INITS = ("default", "tutorial")
@@ -67,8 +70,8 @@ class Config:
     map: str = "paper-5x5"  # preset name, ASCII map, or "random-HxW" (a fresh random map per episode)
     obs_mode: str = "offset"  # offset | onehot | grid
     max_steps: int = 100  # env time limit (steps); truncates, never terminates
-    network: str = "mlp"  # mlp | cnn | vin | table
-    hidden: tuple[int, ...] = (64, 64)  # dense widths (after the torso for cnn / vin)
+    network: str = "mlp"  # mlp | cnn | vin | mvprop | table
+    hidden: tuple[int, ...] = (64, 64)  # dense widths (after the torso for cnn / vin / mvprop)
     init: str = "default"  # default (lecun) | tutorial (N(0, 0.3) weights, 0.1 biases)
     loss: str = "huber"  # mse | huber
     optimizer: str = "adam"  # adam | rmsprop | sgd
@@ -205,7 +208,7 @@ class Config:
             )
         if self.network == "table" and self.algorithm != "tabular":
             p.append(f"network: 'table' is only for algorithm='tabular' (got {self.algorithm!r})")
-        if self.network in ("cnn", "vin") and self.obs_mode != "grid":
+        if self.network in ("cnn", *PLANNING_NETWORKS) and self.obs_mode != "grid":
             p.append(f"network: {self.network!r} needs obs_mode='grid' (got {self.obs_mode!r})")
         if not isinstance(self.exploring_starts, bool):
             p.append(f"exploring_starts: {self.exploring_starts!r}; rule: true or false")

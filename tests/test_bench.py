@@ -190,15 +190,17 @@ def test_useful_flops_counted_by_hand():
     assert useful_flops_per_step(preset("dqn", "default", map="paper-5x5", network="cnn", obs_mode="grid")) is None
 
 
-def test_the_vin_workload_is_make_generalizes_default_cell():
+def test_the_generalize_workloads_are_make_generalizes_default_cell():
     import dataclasses
 
-    from jaxplan.experiments.bench import VIN, WORKLOADS, bench_config
+    from jaxplan.experiments.bench import GENERALIZE, VIN, WORKLOADS, bench_config
     from jaxplan.experiments.generalize_setup import Settings, training_config
 
     want = training_config("dqn", (8, 8), Settings())
-    assert bench_config(VIN, "random-8x8") == want
+    assert want.network == "mvprop" and bench_config(GENERALIZE, "random-8x8") == want
+    assert bench_config(VIN, "random-8x8") == dataclasses.replace(want, network="vin")
     one_row = want.learning_starts + want.log_every  # what the bench runs: one row of the default length
-    assert bench_config(VIN, "random-8x8", total_steps=one_row) == dataclasses.replace(want, total_steps=one_row)
+    assert bench_config(GENERALIZE, "random-8x8", total_steps=one_row) == dataclasses.replace(want, total_steps=one_row)
+    assert {w[1] for w in WORKLOADS if w[2] == GENERALIZE} == {"train"}
     kinds = {w[1] for w in WORKLOADS if w[2] == VIN}
     assert kinds == {"train", "reference"}  # the fused Bellman steps, and the plain ones they replace

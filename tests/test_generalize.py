@@ -317,6 +317,12 @@ def test_out_must_be_a_folder(tmp_path, capsys):
 def test_settings_defaults_and_quick():
     s = S.parse_args([])
     assert s.algorithms == S.ALGORITHMS and s.sizes == ((5, 5), (8, 8)) and s.test_maps == 1000
+    assert s.network == "mvprop" and s.seeds == 4 and s.eval_sizes == ((16, 16), (24, 24))
+    # The default scoring sizes leave out trained ones; "none" and networks of one size have none.
+    assert S.parse_args(["--sizes", "16x16"]).eval_sizes == ((24, 24),)
+    assert S.parse_args(["--eval-sizes", "none"]).eval_sizes == ()
+    assert S.parse_args(["--network", "mlp"]).eval_sizes == () and S.parse_args(["--quick"]).eval_sizes == ()
+    assert S.parse_args(["--network", "vin", "--eval-sizes", "12x12"]).eval_sizes == ((12, 12),)
     q = S.parse_args(["--quick", "--algorithms", "improved"])
     assert q.algorithms == ("double_dueling",) and q.sizes == ((5, 5),) and q.seeds == 2
     cfg = S.training_config("dueling", (8, 8), s)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxplan.agents.value_iteration import value_iteration
 
 NUM_ACTIONS = 4
+VALUE_FLOOR = 1e-6  # value propagation network: the smallest divisor of the relative values (v is 0 far from a goal)
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 # Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
 # a debugger and the bench (``reference_value_iteration``), read when a config's network is first
@@ -322,13 +323,131 @@ class ValueIterationNetwork(nn.Module):
         return q, q_other
 
 
+def max_propagation(goal: chex.Array, propagation: chex.Array, iterations: int) -> chex.Array:
+    """goal, propagation (N, H, W), both in [0, 1] -> v (N, H, W) in [0, 1]: from ``v = goal``,
+    ``iterations`` steps of ``v <- max(v, max_k goal + propagation * (v_k - goal))`` over the four
+    neighbours ``k`` (up, down, left, right; zero outside the map) of every cell.
+
+    Each step is a convex combination and a max, so ``v`` stays in [0, 1] and never decreases
+    however many steps run; with ``propagation = gamma`` on free cells, 0 on walls and hazards
+    and ``goal`` the goal's indicator, ``v = gamma ** d`` at BFS distance ``d`` from the goal
+    (exact for ``d <= iterations``): the max follows shortest paths, not averages over them."""
+    base = (1.0 - propagation) * goal
+
+    def step(v, _):
+        p = jnp.pad(v, ((0, 0), (1, 1), (1, 1)))
+        best = jnp.maximum(jnp.maximum(p[:, :-2, 1:-1], p[:, 2:, 1:-1]), jnp.maximum(p[:, 1:-1, :-2], p[:, 1:-1, 2:]))
+        return jnp.maximum(v, base + propagation * best), None
+
+    v, _ = jax.lax.scan(step, goal, None, length=iterations)
+    return v
+
+
+class ValuePropagationNetwork(nn.Module):
+    """obs (..., H, W, 4) ``"grid"`` channels (wall, hazard, goal, agent) -> Q (..., 4).
+
+    A max-propagation value network (MVProp, Nardelli et al., 2019, "Value Propagation
+    Networks", made for agents trained by reward): from each cell's 3x3 neighbourhood of (wall,
+    hazard, goal, inside-the-map), plus a direct path from the cell's own channels (see
+    ``cell_prior``), a goal map and a propagation map, each a sigmoid in [0, 1]; ``iterations``
+    steps of ``max_propagation`` (one set of weights, every map size); then the agent's cell is
+    read out: its 3x3 neighbourhood of (layout, v, v over its max there, goal, propagation), 72
+    features, through ``hidden`` dense layers to the Q head (dueling: the value stream through
+    layers of its own). Where the value iteration network averages its neighbours (a softmax),
+    this takes their max, so a value decays by the learned propagation per move along the
+    shortest path only; the relative values (the best neighbour reads 1) tell the readout the
+    way at any distance, where ``v`` itself falls as ``propagation ** d``.
+
+    Measured (random 8x8 maps, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; the prior at
+    6): without the relative values 99.1% success, 82.3% on paths of 14+ moves, 80.8% on 16x16
+    maps never trained on; with them 99.7%, 92.7% and 86.9%. The walk uphill on ``v`` alone
+    solved 100% of the 8x8 maps and 95-98% of 24x24 ones, so the readout, not the plan, limits.
+    Interface as ``ValueIterationNetwork`` (``every_cell``, ``other``).
+    """
+
+    hidden: Sequence[int] = (64,)
+    dueling: bool = False
+    iterations: int | None = None  # None: ``vin_iterations`` of the map
+    init_scheme: str = "default"
+    num_actions: int = NUM_ACTIONS
+    every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
+    separate_value: bool = True
+    # Initial propagation sigmoid(2.2) = 0.90 (the recipe's discount): values start to carry
+    # across the map; goal map sigmoid(-3) = 0.05 everywhere until the goal channel is learned.
+    propagation_logit: float = 2.2
+    goal_logit: float = -3.0
+    # A direct (linear) path from each cell's own (wall, hazard, goal) to the two logits, its
+    # kernel initialised to +cell_prior from the goal to the goal map and -cell_prior from walls and
+    # hazards to the propagation: the plan starts close to BFS's and training refines it. Measured
+    # (random 8x8, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; readout without the
+    # relative values): no direct path 85.8% (one seed of four 46.1%: its propagation collapsed to
+    # ~0 and never recovered); the path at 0 98.4% (98.0-99.1), 14+ moves 59.7%; at 6 99.1%
+    # (98.2-99.7), 14+ moves 82.3%.
+    cell_prior: float = 6.0
+
+    @nn.compact
+    def __call__(self, obs: chex.Array, other: chex.Array | None = None):
+        """Q (..., 4) at obs; with ``other`` (obs of the same shape on the same maps, the agent
+        elsewhere), the pair ``(Q(obs), Q(other))`` from one plan (other's map channels unread)."""
+        kernel_init, bias_init = _initializers(self.init_scheme)
+        batch_shape, (h, w, _) = obs.shape[:-3], obs.shape[-3:]
+        x = obs.reshape((-1, h, w, obs.shape[-1]))
+        inside = jnp.ones((*x.shape[:-1], 1), x.dtype)
+        layout = jnp.concatenate([x[..., :3], inside], axis=-1)  # (N, H, W, 4)
+        hidden = nn.relu(
+            nn.Dense(16, kernel_init=kernel_init, bias_init=bias_init, name="map_hidden")(neighbourhoods(layout))
+        )
+        prior = self.cell_prior
+        cell_kernel = jnp.array([[0.0, -prior], [0.0, -prior], [prior, 0.0]])  # (wall, hazard, goal) -> logits
+        cell = nn.Dense(2, use_bias=False, kernel_init=lambda *_: cell_kernel, name="cell")(x[..., :3])
+        goal_logit = nn.Dense(
+            1, kernel_init=kernel_init, bias_init=nn.initializers.constant(self.goal_logit), name="goal"
+        )(hidden)
+        propagation_logit = nn.Dense(
+            1, kernel_init=kernel_init, bias_init=nn.initializers.constant(self.propagation_logit), name="propagation"
+        )(hidden)
+        goal = nn.sigmoid(goal_logit + cell[..., :1])  # (N, H, W, 1)
+        propagation = nn.sigmoid(propagation_logit + cell[..., 1:])
+        steps = self.iterations or vin_iterations((h, w))
+        v = max_propagation(goal[..., 0], propagation[..., 0], steps)[..., None]
+        around = neighbourhoods(v)  # (N, H, W, 9)
+        relative = around / jnp.maximum(jnp.max(around, axis=-1, keepdims=True), VALUE_FLOOR)
+        features = jnp.concatenate(
+            [neighbourhoods(layout), around, relative, neighbourhoods(goal), neighbourhoods(propagation)], axis=-1
+        )  # (N, H, W, 72)
+        heads = dict(
+            hidden=self.hidden,
+            dueling=self.dueling,
+            num_actions=self.num_actions,
+            init=self.init_scheme,
+            separate_value=self.separate_value,
+        )
+        if self.every_cell:  # the plan ignores the agent: one plan, read out at every cell
+            return _q_head(features.reshape((*batch_shape, h, w, features.shape[-1])), **heads)
+
+        def read_out(agent_obs):  # the features at the agent's cell (one-hot channel 3): (..., F)
+            agent = agent_obs.reshape(x.shape)[..., 3:4]
+            return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+
+        if other is None:
+            return _q_head(read_out(obs), **heads)
+        chex.assert_equal_shape([obs, other])
+        q, q_other = _q_heads([read_out(obs), read_out(other)], **heads)
+        return q, q_other
+
+
 def q_pair(network: nn.Module, params, obs: chex.Array, other: chex.Array) -> tuple[chex.Array, chex.Array]:
     """``(Q(obs), Q(other))``, each (..., 4), for ``other`` on the same maps as ``obs`` (a
     transition's next observation): one plan for both where the network plans (the value
     iteration network's plan ignores the agent), else two calls."""
-    if isinstance(network, ValueIterationNetwork) and not network.every_cell:
+    if isinstance(network, PLANNERS) and not network.every_cell:
         return network.apply(params, obs, other)
     return network.apply(params, obs), network.apply(params, other)
+
+
+# The networks that plan over the whole grid: the plan ignores the agent (one plan per map,
+# ``every_cell``) and no parameter depends on the map size.
+PLANNERS = (ValueIterationNetwork, ValuePropagationNetwork)  # config names: ``PLANNING_NETWORKS``
 
 
 class QTable(nn.Module):
@@ -343,9 +462,11 @@ class QTable(nn.Module):
 
 
 def make_network(network: str, hidden: Sequence[int], dueling: bool, init: str, obs_rank: int = 1) -> nn.Module:
-    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"`` or ``"table"``)."""
+    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or ``"table"``)."""
     if network == "table":
         return QTable()
+    if network == "mvprop":
+        return ValuePropagationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init)
     if network == "vin":
         reference = os.environ.get(VIN_REFERENCE_ENV, "") not in ("", "0")
         return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init, reference=reference)

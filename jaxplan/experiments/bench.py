@@ -48,7 +48,8 @@ NAME_WIDTH = 37  # characters of the workload column (the longest name)
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
-VIN = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (value iteration network)
+GENERALIZE = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (max-propagation network)
+VIN = "generalize-vin"  # the same cell with the value iteration network (``--network vin``)
 WORKLOADS = (
     # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core;
     # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
@@ -72,6 +73,7 @@ WORKLOADS = (
     (f"paper-5x5/{H64}/64", "train", H64, "paper-5x5", 64, 1),
     (f"paper-5x5/{H64}/64/auto", "train", H64, "paper-5x5", 64, AUTO),
     # make generalize's default cell (2 seeds on one device; one metrics row of its default length)
+    (f"random-8x8/{GENERALIZE}/2", "train", GENERALIZE, "random-8x8", 2, 1),
     (f"random-8x8/{VIN}/2", "train", VIN, "random-8x8", 2, 1),
     (f"random-8x8/{VIN}/2/reference", "reference", VIN, "random-8x8", 2, 1),
     ("gemm/fp32/1", "gemm", "paper", "paper-5x5", 1, 1),
@@ -133,8 +135,9 @@ def gemm_rate(size: int = 512, repeats: int = 5) -> dict:
 def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
     if preset_name == H64:
         return preset("dqn", "paper", map=map_name, hidden=(64, 64), **overrides)
-    if preset_name == VIN:
-        return dataclasses.replace(training_config("dqn", random_map_shape(map_name), Settings()), **overrides)
+    if preset_name in (GENERALIZE, VIN):
+        settings = Settings(network="vin") if preset_name == VIN else Settings()
+        return dataclasses.replace(training_config("dqn", random_map_shape(map_name), settings), **overrides)
     return preset("dqn", preset_name, map=map_name, **overrides)
 
 

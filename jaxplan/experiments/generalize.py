@@ -75,6 +75,7 @@ import jax
 import numpy as np
 from flax import serialization
 
+from jaxplan.config import PLANNING_NETWORKS
 from jaxplan.env.mapset import MapSet
 from jaxplan.experiments import heldout
 from jaxplan.experiments.generalize_setup import (
@@ -290,7 +291,7 @@ def cross_plan(cells: list[Cell], test_sets: dict[str, MapSet]) -> list[CrossSco
     out = []
     for cell in cells:
         for name, ts in test_sets.items():
-            if cell.kind == "random" and cell.config.network == "vin" and name != cell.size:
+            if cell.kind == "random" and cell.config.network in PLANNING_NETWORKS and name != cell.size:
                 identity = {"schema": SCHEMA, "kind": "cross", "cell": cell.hash, "test_set": ts.fingerprint}
                 out.append(CrossScore(cell, name, identity_hash(identity, 12)))
     return out

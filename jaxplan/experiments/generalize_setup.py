@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from jaxplan.config import ALIASES, DQN_ALGORITHMS, coerce, preset
+from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLANNING_NETWORKS, coerce, preset
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
@@ -21,7 +21,10 @@ PROG = "generalize.py"
 SCHEMA = "jaxplan.generalize/3"
 ALGORITHMS = DQN_ALGORITHMS  # the tabular learner has no observation of a new map
 DEFAULT_SIZES = ("5x5", "8x8")
-DEFAULT_SEEDS = 2  # the budget: see default_steps (more seeds, tighter intervals: --seeds 8)
+DEFAULT_SEEDS = 4  # the issue's bar is over 4 seeds (more seeds, tighter intervals: --seeds 8)
+# Sizes every planning network is also scored on, never trained on (size generalization),
+# less any size the run trains on; --eval-sizes replaces them (none: no such scoring).
+DEFAULT_EVAL_SIZES = ("16x16", "24x24")
 DEFAULT_TEST_MAPS = 1000
 DEFAULT_OUT = "results/generalize"
 DEFAULT_WALLS = 0.2
@@ -36,7 +39,26 @@ TARGET_RATIO = 1.10
 
 # How the agents are trained, measured on this 2-core CPU (held-out success of the greedy walk,
 # single-seed lanes of one vmapped program, 500 test-split maps):
-# - network: the value iteration network (``networks.ValueIterationNetwork``: a learned reward map,
+# - network (2026-12-18, 8x8, dqn, 4 seeds, 500k steps, 1,000 held-out maps; success, in brackets
+#   paths of 14+ moves, then 16x16 / 24x24 maps never trained on): the max-propagation value
+#   network (``networks.ValuePropagationNetwork``, MVProp) replaced the value iteration network
+#   below. The VIN at its best (2 seeds, 1.5M steps) 97.4% (47-55%), 4 seeds at 500k 96.0% (8x8
+#   only), at ~1.5k env steps/s. MVProp first as published (goal and propagation maps from a
+#   hidden layer only): 85.8%, seeds 98.9 / 99.4 / 99.0 / 46.1, and Double, Dueling and
+#   Double+Dueling 69.3 / 85.8 / 71.3% with 2 / 1 / 2 seeds of four at 36-48%; in each failed
+#   seed the plan never formed (the trained maps read back: the propagation collapsed to ~0 on
+#   free cells, or the goal map stayed under 0.13 everywhere while walls passed value). With a
+#   direct path from the cell's own channels, zero-initialised: 98.4% (59.7%), 75.4 / 49.9%;
+#   initialised to the BFS-like prior (``cell_prior`` 6): 99.1% (82.3%), 80.8 / 55.2%; and the
+#   neighbours' values relative to their max added to the readout (the network now): 99.7%
+#   (92.7%), 86.9 / 59.3%. Tried and dropped (2 seeds unless said): a linear readout (no hidden
+#   layer) 92.5% (29.0%), its plan lost the goal; Q = m * head(v / m), m the neighbourhood's max
+#   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). The walk uphill on
+#   a trained value map solves 100% of the 8x8 held-out maps and 95-98% of the 24x24 ones (100%
+#   up to 29 moves): the readout, not the plan, limits the larger sizes. MVProp trains ~10x the
+#   VIN's env steps/s here (one value channel and a max over four neighbours per step).
+# - network, before (``--network vin``): the value iteration network
+#   (``networks.ValueIterationNetwork``: a learned reward map,
 #   H + W + 4 shared-weight Bellman steps over the grid, the agent's cell read out). On 8x8, dqn,
 #   2 seeds, held-out success: CNN (two 3x3 convolutions + dense 128) 0.43-0.44 after 100k steps;
 #   VIN 0.72 / 0.56 after 100k; with its transition made a contraction (softmax neighbour weights
@@ -83,7 +105,7 @@ TARGET_RATIO = 1.10
 #   a lower late rate only slows a run that is still learning.
 RECIPE: dict[str, Any] = dict(
     obs_mode="grid",
-    network="vin",
+    network="mvprop",
     hidden=(64,),
     lr=1e-3,
     discount=0.9,
@@ -178,7 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--eval-sizes",
         default=None,
         help="comma list of further sizes HxW that every trained agent is scored on, never trained on"
-        " (size generalization; e.g. 16x16,24x24; default none)",
+        f" (size generalization; default {','.join(DEFAULT_EVAL_SIZES)} less the trained sizes; none: no such"
+        " scoring)",
     )
     p.add_argument(
         "--seeds", type=int_at_least(1), default=None, help=f"seeds per algorithm and size (default {DEFAULT_SEEDS})"
@@ -196,7 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--test-maps", type=int_at_least(1), default=None, help=f"held-out maps per size (default {DEFAULT_TEST_MAPS})"
     )
     p.add_argument(
-        "--network", choices=("vin", "cnn", "mlp"), default=RECIPE["network"], help="Q-network (default vin)"
+        "--network",
+        choices=("mvprop", "vin", "cnn", "mlp"),
+        default=RECIPE["network"],
+        help=f"Q-network (default {RECIPE['network']}: the max-propagation value network)",
     )
     p.add_argument("--hidden", default=None, help="dense widths after the torso, comma list (default 64)")
     p.add_argument(
@@ -252,11 +278,17 @@ def parse_args(argv: list[str] | None = None) -> Settings:
     a = build_parser().parse_args(argv)
     q = a.quick
     sizes = _sizes(a.sizes or ",".join(QUICK["sizes"] if q else DEFAULT_SIZES), a.walls, a.hazards)
-    eval_sizes = _sizes(a.eval_sizes, a.walls, a.hazards, "--eval-sizes") if a.eval_sizes else ()
-    if eval_sizes and a.network != "vin":
+    if a.eval_sizes is not None and a.eval_sizes.strip().lower() != "none":
+        eval_sizes = _sizes(a.eval_sizes, a.walls, a.hazards, "--eval-sizes")
+    elif a.eval_sizes is None and not q and a.network in PLANNING_NETWORKS:
+        default = _sizes(",".join(DEFAULT_EVAL_SIZES), a.walls, a.hazards, "--eval-sizes")
+        eval_sizes = tuple(shape for shape in default if shape not in sizes)
+    else:
+        eval_sizes = ()
+    if eval_sizes and a.network not in PLANNING_NETWORKS:
         raise UsageError(
             f"--eval-sizes: the {a.network} network's dense layers take the flattened grid, so its parameters fit"
-            " one map size only; use --network vin (the default) to score on other sizes"
+            " one map size only; use --network mvprop (the default) or vin to score on other sizes"
         )
     for shape in eval_sizes:
         if shape in sizes:

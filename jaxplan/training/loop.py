@@ -34,7 +34,7 @@ from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair, small_ker
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
-from jaxplan.config import Config, HyperParams
+from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
 from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
@@ -159,7 +159,7 @@ def batch_inputs(config: Config, seeds: int, hparams=None, env_params=None) -> t
 def q_values(config: Config, params, env_params: EnvParams) -> chex.Array:
     """Q at every cell of one map: (H, W, 4)."""
     network = parts(config).network
-    if config.network == "vin":  # one plan of the map, read out at every cell
+    if config.network in PLANNING_NETWORKS:  # one plan of the map, read out at every cell
         obs = observe(config.obs_mode, jnp.zeros((2,), jnp.int32), env_params)
         return network.clone(every_cell=True).apply(params, obs)
     h, w = env_params.cells.shape
