@@ -55,8 +55,9 @@ TARGET_RATIO = 1.10
 #   layer) 92.5% (29.0%), its plan lost the goal; Q = m * head(v / m), m the neighbourhood's max
 #   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). The walk uphill on
 #   a trained value map solves 100% of the 8x8 held-out maps and 95-98% of the 24x24 ones (100%
-#   up to 29 moves): the readout, not the plan, limits the larger sizes. MVProp trains ~10x the
-#   VIN's env steps/s here (one value channel and a max over four neighbours per step).
+#   up to 29 moves): the readout, not the plan, limits the larger sizes. Speed: in one sitting
+#   (2 seeds, 99.4k steps, cold cache) MVProp trained in 56 s against the VIN's 67 s, compiles
+#   included (``make bench``'s one-row cells: 4,914 against 4,002 env steps/s).
 # - network, before (``--network vin``): the value iteration network
 #   (``networks.ValueIterationNetwork``: a learned reward map,
 #   H + W + 4 shared-weight Bellman steps over the grid, the agent's cell read out). On 8x8, dqn,
