@@ -360,8 +360,8 @@ class ValuePropagationNetwork(nn.Module):
 
     Measured (random 8x8 maps, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; the prior at
     6): without the relative values 99.1% success, 82.3% on paths of 14+ moves, 80.8% on 16x16
-    maps never trained on; with them 99.7%, 92.7% and 86.9%. The walk uphill on ``v`` alone
-    solved 100% of the 8x8 maps and 95-98% of 24x24 ones, so the readout, not the plan, limits.
+    maps never trained on; with them 99.7%, 92.7% and 86.9%. The walk uphill on ``v`` alone (two
+    seeds read back) solved 100% of the 8x8 maps and 95-98% of 24x24 ones: the readout limits.
     Interface as ``ValueIterationNetwork`` (``every_cell``, ``other``).
     """
 

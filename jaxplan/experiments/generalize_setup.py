@@ -54,7 +54,7 @@ TARGET_RATIO = 1.10
 #   (92.7%), 86.9 / 59.3%. Tried and dropped (2 seeds unless said): a linear readout (no hidden
 #   layer) 92.5% (29.0%), its plan lost the goal; Q = m * head(v / m), m the neighbourhood's max
 #   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). The walk uphill on
-#   a trained value map solves 100% of the 8x8 held-out maps and 95-98% of the 24x24 ones (100%
+#   a trained value map (two seeds read back) solves 100% of the 8x8 held-out maps and 95-98% of the 24x24 ones (100%
 #   up to 29 moves): the readout, not the plan, limits the larger sizes. Speed: in one sitting
 #   (2 seeds, 99.4k steps, cold cache) MVProp trained in 56 s against the VIN's 67 s, compiles
 #   included (``make bench``'s one-row cells: 4,914 against 4,002 env steps/s).
