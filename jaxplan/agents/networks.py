@@ -372,8 +372,8 @@ class ValuePropagationNetwork(nn.Module):
     num_actions: int = NUM_ACTIONS
     every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
     separate_value: bool = True
-    # Initial propagation sigmoid(2.2) = 0.90 (the recipe's discount): values start to carry
-    # across the map; goal map sigmoid(-3) = 0.05 everywhere until the goal channel is learned.
+    # Initial logits before the cell's own path: propagation sigmoid(2.2) = 0.90 (the recipe's
+    # discount), so values carry across the map; goal map sigmoid(-3) = 0.05 (off the goal).
     propagation_logit: float = 2.2
     goal_logit: float = -3.0
     # A direct (linear) path from each cell's own (wall, hazard, goal) to the two logits, its
@@ -436,6 +436,11 @@ class ValuePropagationNetwork(nn.Module):
         return q, q_other
 
 
+# The networks that plan over the whole grid: the plan ignores the agent (one plan per map,
+# ``every_cell``) and no parameter depends on the map size.
+PLANNERS = (ValueIterationNetwork, ValuePropagationNetwork)  # config names: ``PLANNING_NETWORKS``
+
+
 def q_pair(network: nn.Module, params, obs: chex.Array, other: chex.Array) -> tuple[chex.Array, chex.Array]:
     """``(Q(obs), Q(other))``, each (..., 4), for ``other`` on the same maps as ``obs`` (a
     transition's next observation): one plan for both where the network plans (the value
@@ -443,11 +448,6 @@ def q_pair(network: nn.Module, params, obs: chex.Array, other: chex.Array) -> tu
     if isinstance(network, PLANNERS) and not network.every_cell:
         return network.apply(params, obs, other)
     return network.apply(params, obs), network.apply(params, other)
-
-
-# The networks that plan over the whole grid: the plan ignores the agent (one plan per map,
-# ``every_cell``) and no parameter depends on the map size.
-PLANNERS = (ValueIterationNetwork, ValuePropagationNetwork)  # config names: ``PLANNING_NETWORKS``
 
 
 class QTable(nn.Module):
