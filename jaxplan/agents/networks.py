@@ -415,24 +415,21 @@ class ValuePropagationNetwork(nn.Module):
         features = jnp.concatenate(
             [neighbourhoods(layout), around, relative, neighbourhoods(goal), neighbourhoods(propagation)], axis=-1
         )  # (N, H, W, 72)
-        heads = dict(
-            hidden=self.hidden,
-            dueling=self.dueling,
-            num_actions=self.num_actions,
-            init=self.init_scheme,
-            separate_value=self.separate_value,
-        )
+
+        def heads(inputs):  # the Q head on each of ``inputs`` (..., 72), one set of layers
+            return _q_heads(inputs, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
+
         if self.every_cell:  # the plan ignores the agent: one plan, read out at every cell
-            return _q_head(features.reshape((*batch_shape, h, w, features.shape[-1])), **heads)
+            return heads([features.reshape((*batch_shape, h, w, features.shape[-1]))])[0]
 
         def read_out(agent_obs):  # the features at the agent's cell (one-hot channel 3): (..., F)
             agent = agent_obs.reshape(x.shape)[..., 3:4]
             return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
 
         if other is None:
-            return _q_head(read_out(obs), **heads)
+            return heads([read_out(obs)])[0]
         chex.assert_equal_shape([obs, other])
-        q, q_other = _q_heads([read_out(obs), read_out(other)], **heads)
+        q, q_other = heads([read_out(obs), read_out(other)])
         return q, q_other
 
 
