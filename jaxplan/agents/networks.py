@@ -234,6 +234,33 @@ def reference_value_iteration(from_r: chex.Array, weights: chex.Array, iteration
     return q
 
 
+def _map_layout(obs: chex.Array) -> chex.Array:
+    """obs (..., H, W, 4) ``"grid"`` -> (N, H, W, 4): (wall, hazard, goal, inside-the-map) per
+    cell, the leading axes flattened (the planning networks' input; the agent channel unread)."""
+    x = obs.reshape((-1, *obs.shape[-3:]))
+    return jnp.concatenate([x[..., :3], jnp.ones((*x.shape[:-1], 1), x.dtype)], axis=-1)
+
+
+def _read_out(features: chex.Array, obs: chex.Array, other: chex.Array | None, every_cell: bool, heads):
+    """A planning network's output from its per-cell ``features`` (N, H, W, F) and ``heads`` (a
+    list of inputs (..., F) -> their Q (..., 4), one set of layers): Q at every cell (..., H, W,
+    4) for ``every_cell``, else Q (..., 4) at obs's agent (its one-hot channel 3), or with
+    ``other`` the pair ``(Q(obs), Q(other))`` from the same plan."""
+    batch_shape, (h, w) = obs.shape[:-3], obs.shape[-3:-1]
+    if every_cell:  # the plan ignores the agent: one plan, read out at every cell
+        return heads([features.reshape((*batch_shape, h, w, features.shape[-1]))])[0]
+
+    def at_agent(agent_obs):  # the features at the agent's cell: (..., F)
+        agent = agent_obs.reshape((*features.shape[:-1], agent_obs.shape[-1]))[..., 3:4]
+        return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+
+    if other is None:
+        return heads([at_agent(obs)])[0]
+    chex.assert_equal_shape([obs, other])
+    q, q_other = heads([at_agent(obs), at_agent(other)])
+    return q, q_other
+
+
 class ValueIterationNetwork(nn.Module):
     """obs (..., H, W, 4) ``"grid"`` channels (wall, hazard, goal, agent) -> Q (..., 4).
 
@@ -272,10 +299,8 @@ class ValueIterationNetwork(nn.Module):
         """Q (..., 4) at obs; with ``other`` (obs of the same shape on the same maps, the agent
         elsewhere), the pair ``(Q(obs), Q(other))`` from one plan (other's map channels unread)."""
         kernel_init, bias_init = _initializers(self.init_scheme)
-        batch_shape, (h, w, _) = obs.shape[:-3], obs.shape[-3:]
-        x = obs.reshape((-1, h, w, obs.shape[-1]))
-        inside = jnp.ones((*x.shape[:-1], 1), x.dtype)
-        layout = jnp.concatenate([x[..., :3], inside], axis=-1)  # (N, H, W, 4)
+        h, w = obs.shape[-3:-1]
+        layout = _map_layout(obs)  # (N, H, W, 4)
         r = nn.relu(
             nn.Dense(16, kernel_init=kernel_init, bias_init=bias_init, name="reward_hidden")(neighbourhoods(layout))
         )
@@ -299,28 +324,11 @@ class ValueIterationNetwork(nn.Module):
             q = value_iteration(from_r, weights, steps)
         v = jnp.max(q, axis=-1, keepdims=True)
         features = jnp.concatenate([q, neighbourhoods(jnp.concatenate([r, v], axis=-1))], axis=-1)
-        if self.every_cell:  # the planning ignores the agent: one plan, read out at every cell
-            y = features.reshape((*batch_shape, h, w, features.shape[-1]))
-            return _q_head(y, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
 
-        def read_out(agent_obs):  # the features at the agent's cell (one-hot channel 3): (..., F)
-            agent = agent_obs.reshape(x.shape)[..., 3:4]
-            return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
+        def heads(inputs):  # the Q head on each of ``inputs`` (..., F), one set of layers
+            return _q_heads(inputs, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
 
-        if other is None:
-            return _q_head(
-                read_out(obs), self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value
-            )
-        chex.assert_equal_shape([obs, other])
-        q, q_other = _q_heads(
-            [read_out(obs), read_out(other)],
-            self.hidden,
-            self.dueling,
-            self.num_actions,
-            self.init_scheme,
-            self.separate_value,
-        )
-        return q, q_other
+        return _read_out(features, obs, other, self.every_cell, heads)
 
 
 def max_propagation(goal: chex.Array, propagation: chex.Array, iterations: int) -> chex.Array:
@@ -390,16 +398,14 @@ class ValuePropagationNetwork(nn.Module):
         """Q (..., 4) at obs; with ``other`` (obs of the same shape on the same maps, the agent
         elsewhere), the pair ``(Q(obs), Q(other))`` from one plan (other's map channels unread)."""
         kernel_init, bias_init = _initializers(self.init_scheme)
-        batch_shape, (h, w, _) = obs.shape[:-3], obs.shape[-3:]
-        x = obs.reshape((-1, h, w, obs.shape[-1]))
-        inside = jnp.ones((*x.shape[:-1], 1), x.dtype)
-        layout = jnp.concatenate([x[..., :3], inside], axis=-1)  # (N, H, W, 4)
+        h, w = obs.shape[-3:-1]
+        layout = _map_layout(obs)  # (N, H, W, 4)
         hidden = nn.relu(
             nn.Dense(16, kernel_init=kernel_init, bias_init=bias_init, name="map_hidden")(neighbourhoods(layout))
         )
         prior = self.cell_prior
         cell_kernel = jnp.array([[0.0, -prior], [0.0, -prior], [prior, 0.0]])  # (wall, hazard, goal) -> logits
-        cell = nn.Dense(2, use_bias=False, kernel_init=lambda *_: cell_kernel, name="cell")(x[..., :3])
+        cell = nn.Dense(2, use_bias=False, kernel_init=lambda *_: cell_kernel, name="cell")(layout[..., :3])
         goal_logit = nn.Dense(
             1, kernel_init=kernel_init, bias_init=nn.initializers.constant(self.goal_logit), name="goal"
         )(hidden)
@@ -419,18 +425,7 @@ class ValuePropagationNetwork(nn.Module):
         def heads(inputs):  # the Q head on each of ``inputs`` (..., 72), one set of layers
             return _q_heads(inputs, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
 
-        if self.every_cell:  # the plan ignores the agent: one plan, read out at every cell
-            return heads([features.reshape((*batch_shape, h, w, features.shape[-1]))])[0]
-
-        def read_out(agent_obs):  # the features at the agent's cell (one-hot channel 3): (..., F)
-            agent = agent_obs.reshape(x.shape)[..., 3:4]
-            return jnp.sum(features * agent, axis=(1, 2)).reshape((*batch_shape, -1))
-
-        if other is None:
-            return heads([read_out(obs)])[0]
-        chex.assert_equal_shape([obs, other])
-        q, q_other = heads([read_out(obs), read_out(other)])
-        return q, q_other
+        return _read_out(features, obs, other, self.every_cell, heads)
 
 
 # The networks that plan over the whole grid: the plan ignores the agent (one plan per map,
