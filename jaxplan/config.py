@@ -3,9 +3,10 @@
 Fields fall in two groups:
 
 - static (fix shapes or the program): ``algorithm``'s dueling part, ``network``, ``hidden``,
-  ``init``, ``loss``, ``optimizer``, ``obs_mode``, the map's shape, ``buffer_size``,
-  ``batch_size``, ``learning_starts``, ``train_freq``, ``total_steps``, ``log_every``,
-  ``max_grad_norm``, ``exploring_starts``, ``keep_best``, ``lr_decay_to``;
+  ``init``, ``loss``, ``optimizer``, ``obs_mode``, the map's shape (and the smallest size of
+  random maps of mixed sizes), ``buffer_size``, ``batch_size``, ``learning_starts``,
+  ``train_freq``, ``total_steps``, ``log_every``, ``max_grad_norm``, ``exploring_starts``,
+  ``keep_best``, ``lr_decay_to``;
 - traced (``HyperParams``, may vary across a vmap with one compile): ``lr``, ``discount``,
   ``eps_start``, ``eps_end``, ``eps_decay_steps``, ``tau``, ``target_period`` and the
   double-target flag (so ``dqn``/``double`` share one compile, ``dueling``/``double_dueling``
@@ -34,7 +35,7 @@ from jaxplan.budget import map_budget
 from jaxplan.env import check_settings
 from jaxplan.env.gridworld import settings_problems
 from jaxplan.env.maps import format_problems
-from jaxplan.env.random_maps import distribution_problems, random_map_shape
+from jaxplan.env.random_maps import distribution_problems, random_map_min_shape, random_map_shape
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")  # the paper's four learners
 ALGORITHMS = (*DQN_ALGORITHMS, "tabular")
@@ -67,7 +68,9 @@ class Config:
     """Everything that defines a training run. Validated on construction (one ``ValueError``)."""
 
     algorithm: str = "double_dueling"  # dqn | double | dueling | double_dueling (improved) | tabular
-    map: str = "paper-5x5"  # preset name, ASCII map, or "random-HxW" (a fresh random map per episode)
+    # preset name, ASCII map, "random-HxW" (a fresh random map per episode) or "random-hxw-HxW"
+    # (each map h..H by w..W cells at a random place in an HxW frame of walls)
+    map: str = "paper-5x5"
     obs_mode: str = "offset"  # offset | onehot | grid
     max_steps: int = 100  # env time limit (steps); truncates, never terminates
     network: str = "mlp"  # mlp | cnn | vin | mvprop | table
@@ -234,15 +237,20 @@ class Config:
 
     @property
     def random_maps(self) -> bool:
-        """Whether every episode draws a fresh random map (``map="random-HxW"``)."""
+        """Whether every episode draws a fresh random map (``map="random-HxW"`` or ``"random-hxw-HxW"``)."""
         return random_map_shape(self.map) is not None
 
     @property
     def map_shape(self) -> tuple[int, int]:
-        """(H, W) of the map(s)."""
+        """(H, W) of the map(s): for random maps of mixed sizes, the frame they lie in."""
         from jaxplan.env import get_map
 
         return random_map_shape(self.map) or get_map(self.map).shape
+
+    @property
+    def map_min_shape(self) -> tuple[int, int]:
+        """The smallest window (h, w) of ``map="random-hxw-HxW"``; ``map_shape`` for any other map."""
+        return random_map_min_shape(self.map) or self.map_shape
 
     @property
     def double(self) -> bool:
@@ -285,14 +293,19 @@ class Config:
 
         The traced fields, the map's contents (not its shape), the time limit and the map
         densities are left out; the double flag is traced, so only dueling or not counts.
-        ``map_shape`` overrides the shape of ``map`` (for maps passed as batched params).
+        ``map_shape`` overrides the shape of ``map`` (for maps passed as batched params). Random
+        maps of mixed sizes (``"random-hxw-HxW"``) add their ``map_min_shape``: their generator
+        differs from that of ``"random-HxW"`` in the same frame.
         """
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         for name in (*self.TRACED, "map", "max_steps", "wall_density", "hazard_density"):
             fields.pop(name)
         fields["algorithm"] = "dueling" if self.dueling else ("tabular" if self.algorithm == "tabular" else "plain")
         shape = self.map_shape if map_shape is None else tuple(map_shape)
-        return (tuple(sorted(fields.items())), shape, self.random_maps)
+        key = (tuple(sorted(fields.items())), shape, self.random_maps)
+        if self.random_maps and self.map_min_shape != self.map_shape:  # mixed sizes: another generator
+            return (*key, ("min_shape", self.map_min_shape))
+        return key
 
     def replace(self, **changes: Any) -> Config:
         """A copy with some fields changed (validated again)."""

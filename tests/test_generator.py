@@ -1,6 +1,7 @@
 """The jittable random map generator: every map is valid and solvable, densities and variety."""
 
 import functools
+import hashlib
 
 import jax
 import jax.numpy as jnp
@@ -123,3 +124,34 @@ def test_random_params__jits_and_vmaps_over_densities_and_passes_settings_throug
 def test_random_params__rejects_a_shape_without_room_for_start_and_goal():
     with pytest.raises(ValueError, match="shape"):
         random_params(jax.random.key(0), (1, 1))
+
+
+# sha256 of the cells, starts and goals of jit(vmap(random_params)) over split(key(123), 64),
+# recorded before mixed sizes (``min_shape``) existed: the plain draws must never change.
+PLAIN_DIGESTS = {
+    ((5, 5), "all"): "e2f968104c1081ee00cbe000b655a85df162ba996971b19b69f3c587fe13cacf",
+    ((5, 5), "train"): "e8d11f2cc1282a49d9d484e0e0584e058f482ee404673ddcef69791c58815d91",
+    ((5, 5), "test"): "954bf2d79becfc03a7ba7f82ce4a621087df96e8cd749e33a470962b804ee1e1",
+    ((8, 8), "all"): "150e26edcde205f28c3273aa0f498dc61492a7d0e5d586434c7d9ec1cafe662b",
+    ((8, 8), "train"): "7b627cdb543ae2bdeb2753b68775d74c6eee41353807b808cafc1b2fa4b82850",
+    ((8, 8), "test"): "fda31b76fc3f72687100da7eb6a367159c3baf7bf6ecbe8f602b0da8eacd63c6",
+}
+
+
+def plain_digest(shape, split, **kwargs):
+    """sha256 hex of (cells, start, goal) of 64 maps drawn from ``split(key(123), 64)``."""
+    keys = jax.random.split(jax.random.key(123), 64)
+    maps = jax.jit(jax.vmap(lambda k: random_params(k, shape, split=split, **kwargs)))(keys)
+    digest = hashlib.sha256()
+    for field in ("cells", "start", "goal"):
+        digest.update(np.asarray(getattr(maps, field)).tobytes())
+    return digest.hexdigest()
+
+
+@pytest.mark.parametrize("shape, split", PLAIN_DIGESTS)
+def test_random_params__plain_draws_are_bitwise_those_recorded(shape, split):
+    assert plain_digest(shape, split) == PLAIN_DIGESTS[shape, split]
+
+
+def test_random_params__a_window_of_the_whole_frame_draws_the_recorded_maps():
+    assert plain_digest((5, 5), "test", min_shape=(5, 5)) == PLAIN_DIGESTS[(5, 5), "test"]

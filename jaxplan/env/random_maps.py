@@ -15,29 +15,72 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxplan.env import constants as C
-from jaxplan.env.generator import SPLITS, random_params
+from jaxplan.env.generator import SPLITS, check_shapes, random_params
 from jaxplan.env.gridworld import GridWorld, observation_shape, observe
 from jaxplan.env.spaces import Box, Discrete
 from jaxplan.env.types import EnvParams, EnvState
 
-_NAME = re.compile(r"^random-(\d+)x(\d+)$")
+_NAME = re.compile(r"random-(\d+)x(\d+)(?:-(\d+)x(\d+))?")  # random-HxW or random-hxw-HxW (whole names only)
+FORMS = (
+    "'random-HxW' (e.g. 'random-8x8') or 'random-hxw-HxW' (h..H rows and w..W cols inside an HxW frame,"
+    " e.g. 'random-4x4-8x8')"
+)
+
+
+def _parse(name: str) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """(min (h, w), frame (H, W)) of a random-map name; the min is the frame for ``random-HxW``."""
+    match = _NAME.fullmatch(name) if isinstance(name, str) else None
+    if match is None:
+        return None
+    first = (int(match.group(1)), int(match.group(2)))
+    if match.group(3) is None:
+        return first, first
+    return first, (int(match.group(3)), int(match.group(4)))
 
 
 def random_map_shape(name: str) -> tuple[int, int] | None:
-    """(H, W) for a map name ``"random-HxW"``, else None."""
-    match = _NAME.match(name) if isinstance(name, str) else None
-    return (int(match.group(1)), int(match.group(2))) if match else None
+    """The frame (H, W) of a map name ``"random-HxW"`` or ``"random-hxw-HxW"``, else None."""
+    parsed = _parse(name)
+    return None if parsed is None else parsed[1]
+
+
+def random_map_min_shape(name: str) -> tuple[int, int] | None:
+    """The smallest window (h, w) of ``"random-hxw-HxW"``, (H, W) of ``"random-HxW"``, else None."""
+    parsed = _parse(name)
+    return None if parsed is None else parsed[0]
+
+
+def _fitting_name(min_shape: tuple[int, int], shape: tuple[int, int]) -> str:
+    """The nearest valid ``random-hxw-HxW`` name: each min side clamped to 1..the frame's side,
+    then a side raised to 2 if the window would have one cell (the frame has >= 2 cells)."""
+    (h, w), (min_h, min_w) = shape, (min(max(side, 1), frame) for side, frame in zip(min_shape, shape, strict=True))
+    if min_h * min_w < 2:
+        min_h, min_w = (min_h, 2) if w >= 2 else (2, min_w)
+    return f"random-{min_h}x{min_w}-{h}x{w}"
 
 
 def distribution_problems(name: str, wall_density, hazard_density) -> list[str]:
-    """Problems of a ``random-HxW`` name and its densities."""
-    shape = random_map_shape(name)
+    """Problems of a ``random-HxW`` or ``random-hxw-HxW`` name and its densities."""
+    parsed = _parse(name)
     problems = []
-    if shape is None:
-        return [f"map: {name!r} is not of the form 'random-HxW' (e.g. 'random-8x8')"]
-    h, w = shape
+    if parsed is None:
+        return [f"map: {name!r} is not of the form {FORMS}"]
+    (min_h, min_w), (h, w) = parsed
     if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE) or h * w < 2:
-        problems.append(f"map: size {h}x{w} is out of range; rule: {C.MIN_SIZE}..{C.MAX_SIZE} per side, >= 2 cells")
+        what = "size" if (min_h, min_w) == (h, w) else "frame size"
+        problems.append(f"map: {what} {h}x{w} is out of range; rule: {C.MIN_SIZE}..{C.MAX_SIZE} per side, >= 2 cells")
+    elif (min_h, min_w) != (h, w):
+        fix = _fitting_name((min_h, min_w), (h, w))
+        if not (1 <= min_h <= h and 1 <= min_w <= w):
+            problems.append(
+                f"map: minimum size {min_h}x{min_w} does not fit the frame {h}x{w}; rule: each minimum side is"
+                f" 1..the frame's side; fix: e.g. {fix!r}"
+            )
+        elif min_h * min_w < 2:
+            problems.append(
+                f"map: minimum size {min_h}x{min_w} has fewer than 2 cells; rule: room for a start and a goal;"
+                f" fix: e.g. {fix!r}"
+            )
     for field, value in (("wall_density", wall_density), ("hazard_density", hazard_density)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value < 1.0:
             problems.append(f"{field}: {value!r}; rule: a probability in [0, 1)")
@@ -103,6 +146,10 @@ class RandomMapGridWorld:
     (see ``generator.held_out_pair``); ``"test"`` draws only those; ``"all"`` draws any.
     Observations as in ``GridWorld``; use ``"grid"`` so the agent can see the map.
 
+    ``min_shape=(h, w)`` mixes sizes: each map lies in a window of h..H rows and w..W cols at a
+    random offset in the ``shape`` (H, W) frame, walls all around (``generator.random_params``);
+    observations and states keep the frame's shape, so one program trains on every size.
+
     Drawing a map costs a few BFS sweeps, and inside ``vmap`` an auto-reset's work runs at
     every step. With ``pool_size=None`` each reset draws its map (exact, slow). With
     ``pool_size=P`` the state carries P maps drawn together (vectorised) at ``reset`` or
@@ -118,6 +165,7 @@ class RandomMapGridWorld:
         split: str = "train",
         max_tries: int = 4,
         pool_size: int | None = None,
+        min_shape: tuple[int, int] | None = None,
     ):
         if pool_size is not None and (isinstance(pool_size, bool) or not isinstance(pool_size, int) or pool_size < 1):
             raise ValueError(f"pool_size: {pool_size!r}; rule: None or a positive integer")
@@ -127,6 +175,9 @@ class RandomMapGridWorld:
         if split not in SPLITS:
             raise ValueError(f"split: {split!r} is unknown; rule: one of {', '.join(SPLITS)}")
         self.shape: tuple[int, int] = (int(shape[0]), int(shape[1]))
+        if min_shape is not None:
+            check_shapes(self.shape, split, min_shape)
+        self.min_shape: tuple[int, int] = self.shape if min_shape is None else (int(min_shape[0]), int(min_shape[1]))
         self.obs_mode = obs_mode
         self.split = split
         self.max_tries = max_tries
@@ -134,8 +185,11 @@ class RandomMapGridWorld:
 
     @property
     def name(self) -> str:
-        """Environment name."""
-        return f"RandomMapGridWorld-{self.shape[0]}x{self.shape[1]}-{self.obs_mode}"
+        """Environment name: ``RandomMapGridWorld-HxW-obs``, or ``-hxw-HxW-`` with mixed sizes."""
+        sizes = f"{self.shape[0]}x{self.shape[1]}"
+        if self.min_shape != self.shape:
+            sizes = f"{self.min_shape[0]}x{self.min_shape[1]}-{sizes}"
+        return f"RandomMapGridWorld-{sizes}-{self.obs_mode}"
 
     @property
     def num_actions(self) -> int:
@@ -167,6 +221,7 @@ class RandomMapGridWorld:
             max_tries=self.max_tries,
             max_steps=params.max_steps,
             split=self.split,
+            min_shape=None if self.min_shape == self.shape else self.min_shape,
             **rewards,
         )
 

@@ -64,7 +64,7 @@ def draw_training_maps(config, dist, n: int, seed: int = 1):
     def build():
         return jax.jit(jax.vmap(env.sample_layout, in_axes=(0, None)))
 
-    return stored_program(("train_maps", config.map_shape), build)(keys, dist)
+    return stored_program(("train_maps", config.map_shape, config.map_min_shape), build)(keys, dist)
 
 
 def reserved_pairs(shape, start, goal) -> np.ndarray:

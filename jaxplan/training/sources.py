@@ -115,7 +115,9 @@ class RandomMaps:
     def __init__(self, config: Config):
         self.config = config
         self.pool_size = max(1, config.log_every // 4)
-        self.env = RandomMapGridWorld(config.map_shape, config.obs_mode, split="train", pool_size=self.pool_size)
+        self.env = RandomMapGridWorld(
+            config.map_shape, config.obs_mode, split="train", pool_size=self.pool_size, min_shape=config.map_min_shape
+        )
 
     def default_params(self) -> MapDistribution:
         """The config's map distribution with its time limit and the paper's rewards."""
@@ -124,7 +126,8 @@ class RandomMaps:
 
     def eval_maps(self, env_params: MapDistribution) -> EnvParams:
         """The validation maps scored every row, (M, ...) from the test split."""
-        env = RandomMapGridWorld(self.config.map_shape, self.config.obs_mode, split="test")
+        c = self.config
+        env = RandomMapGridWorld(c.map_shape, c.obs_mode, split="test", min_shape=c.map_min_shape)
         keys = jax.random.split(jax.random.key(EVAL_MAPS_SEED), self.config.num_eval_maps)
         return jax.vmap(lambda k: env.sample_layout(k, env_params))(keys)
 
@@ -165,5 +168,6 @@ class RandomMaps:
 
 
 def map_source(config: Config) -> MapSource:
-    """The map source of ``config``: random maps for ``map="random-HxW"``, else its one map."""
+    """The map source of ``config``: random maps for ``map="random-HxW"`` (or ``"random-hxw-HxW"``),
+    else its one map."""
     return RandomMaps(config) if config.random_maps else FixedMap(config)
