@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from jaxplan import planning, train
+from jaxplan.env import constants as C
 from jaxplan.env import make_params, observe
 from jaxplan.env.maps import parse
 from jaxplan.experiments import generalize as G
@@ -128,6 +129,26 @@ def test_heldout_maps_never_appear_in_training(shape):
     leak = H.leak_check(cfg, S.training_distribution(cfg), ts, n_train=5_000)
     assert leak["coinciding_maps"] == 0
     assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
+
+
+def test_heldout_maps_never_appear_in_a_training_stream_of_mixed_sizes():
+    """``--mix-from 4x4`` on 8x8: the training stream holds maps of many sizes in the 8x8 frame
+    (walls around), none of them a held-out 8x8 map, none on a reserved (start, goal) pair."""
+    shape = (8, 8)
+    ts = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
+    cfg = S.training_config("dqn", shape, S.Settings(sizes=(shape,), mix_from=(4, 4), steps=6_000, rows=5))
+    assert cfg.map == "random-4x4-8x8"
+    train_maps = H.draw_training_maps(cfg, S.training_distribution(cfg), 5_000, seed=3)
+    cells, start, goal = (np.asarray(x) for x in (train_maps.cells, train_maps.start, train_maps.goal))
+    assert not _reserved_numpy(shape, start, goal).any()
+    test_keys = set(_keys(ts.cells, ts.start, ts.goal))
+    assert not any(k in test_keys for k in _keys(cells, start, goal))
+    # Many sizes: the rows and columns holding any non-wall cell span 4..8 (at most the window).
+    rows = (cells != C.WALL).any(axis=2).sum(axis=1)
+    cols = (cells != C.WALL).any(axis=1).sum(axis=1)
+    assert rows.max() == 8 and cols.max() == 8 and (rows <= 5).mean() > 0.2 and (cols <= 5).mean() > 0.2
+    leak = H.leak_check(cfg, S.training_distribution(cfg), ts, n_train=5_000)
+    assert leak["coinciding_maps"] == 0 and leak["train_pairs_reserved"] == 0.0
 
 
 def test_test_set_files_round_trip(tmp_path):
@@ -298,6 +319,10 @@ SHORT_MARGIN = 0.10
         ["--lr-decay-to", "1.5"],
         ["--lr-decay-to", "-0.1"],
         ["--network", "transformer"],
+        ["--mix-from", "9x9", "--sizes", "8x8"],  # larger than the trained size
+        ["--mix-from", "4x4,5x5"],
+        ["--mix-from", "1x1"],  # no room for a start and a goal
+        ["--mix-from", "four"],
         ["--bogus"],
     ],
 )
@@ -333,6 +358,11 @@ def test_settings_defaults_and_quick():
     assert cfg.lr_decay_to == 1.0 and not cfg.keep_best  # the recipe: a constant rate, the last row's network
     tuned = S.training_config("dqn", (8, 8), S.parse_args(["--lr-decay-to", "0.1", "--keep-best"]))
     assert tuned.lr_decay_to == 0.1 and tuned.keep_best
+    # --mix-from: each trained size on a mix from that size up to it (the size itself: plain maps).
+    mixed = S.parse_args(["--sizes", "4x4,8x8", "--mix-from", "4x4"])
+    assert mixed.mix_from == (4, 4) and mixed.to_dict()["mix_from"] == "4x4" and s.mix_from is None
+    assert S.training_config("dqn", (8, 8), mixed).map == "random-4x4-8x8"
+    assert S.training_config("dqn", (4, 4), mixed).map == "random-4x4"
 
 
 def _run(*args, timeout=900):

@@ -1,6 +1,7 @@
 """The max-propagation value network (``networks.ValuePropagationNetwork``, MVProp): its
-propagation worked by hand and against BFS on random maps, its bounds, and the planning
-networks' interface (one plan read out at every cell, one plan per transition, every size)."""
+propagation worked by hand and against BFS on random maps, its bounds, its readout (the plan's
+value of each move's cell by hand), and the planning networks' interface (one plan read out at
+every cell, one plan per transition, every size)."""
 
 import jax
 import jax.numpy as jnp
@@ -95,10 +96,12 @@ def _plan_maps(params, obs):
     return layout, goal, prop
 
 
-def test_network_reads_the_propagated_value_at_the_agents_neighbourhood():
-    # The readout's inputs: the 3x3 neighbourhoods of the layout, of v, of v over its max there,
-    # of the goal map and of the propagation map, at the agent's cell (72 features).
-    net = ValuePropagationNetwork(hidden=(8,), iterations=6, cell_prior=0.0)
+@pytest.mark.parametrize("plan_readout", [False, True])
+def test_network_reads_the_propagated_value_at_the_agents_neighbourhood(plan_readout):
+    # The head's inputs: the 3x3 neighbourhoods of the layout, of v, of v over its max there, of
+    # the goal map and of the propagation map, at the agent's cell (72 features); with the plan
+    # readout Q also gains plan_scale * v of the cell each action leads to (by hand below).
+    net = ValuePropagationNetwork(hidden=(8,), iterations=6, cell_prior=0.0, goal_prior=0.0, plan_readout=plan_readout)
     obs = _grid_obs(KEY, 3, (5, 6))
     params = net.init(jax.random.key(1), obs[0])
     q = net.apply(params, obs)
@@ -111,12 +114,69 @@ def test_network_reads_the_propagated_value_at_the_agents_neighbourhood():
     parts.append(networks.neighbourhoods(prop))
     x = jnp.sum(jnp.concatenate(parts, -1) * obs[..., 3:4], axis=(1, 2))  # (3, 72)
     assert x.shape == (3, 72) and p["Dense_0"]["kernel"].shape == (72, 8)
-    head = jax.nn.relu(x @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]) @ p["q"]["kernel"] + p["q"]["bias"]
-    np.testing.assert_allclose(q, head, rtol=1e-5, atol=1e-6)
-    # Initial logits: propagation 2.2 (0.9), goal -3 (0.05), the cell's own path at its prior (0 here).
+    want = jax.nn.relu(x @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]) @ p["q"]["kernel"] + p["q"]["bias"]
+    if plan_readout:
+        np.testing.assert_allclose(float(p["plan_scale"]), 1.0)
+        want = want + p["plan_scale"] * _values_after_each_move(np.asarray(v[..., 0]), np.asarray(obs))
+    else:
+        assert "plan_scale" not in p
+    np.testing.assert_allclose(q, want, rtol=1e-5, atol=1e-6)
+    # Initial logits: propagation 2.2 (0.9), goal -8 (3e-4), the cell's own path at its prior (0 here).
     np.testing.assert_allclose(float(p["propagation"]["bias"][0]), 2.2)
-    np.testing.assert_allclose(float(p["goal"]["bias"][0]), -3.0)
+    np.testing.assert_allclose(float(p["goal"]["bias"][0]), -8.0)
     np.testing.assert_array_equal(p["cell"]["kernel"], np.zeros((3, 2)))
+
+
+def _values_after_each_move(v, obs):
+    """(N, 4): v (N, H, W) at the cell each action (up, down, left, right) takes obs's agent to,
+    by a loop over the moves: the neighbour, or the agent's own cell at a wall or the border."""
+    out = np.zeros((len(v), 4), np.float32)
+    for n in range(len(v)):
+        r, c = np.argwhere(obs[n, ..., 3] > 0)[0]
+        for a, (dr, dc) in enumerate(C.MOVES):
+            rr, cc = r + dr, c + dc
+            blocked = not (0 <= rr < v.shape[1] and 0 <= cc < v.shape[2]) or obs[n, rr, cc, 0] > 0
+            out[n, a] = v[n, r, c] if blocked else v[n, rr, cc]
+    return out
+
+
+def test_next_values_by_hand():
+    # A 2x3 map, a wall at (0, 1): from (0, 0) up and left hit the border and right the wall (stay,
+    # 0.1), down goes to (1, 0); from (1, 1) up is the wall (stay, 0.5).
+    v = jnp.array([[[0.1, 0.9, 0.3], [0.4, 0.5, 0.6]]])
+    passable = jnp.array([[[1.0, 0.0, 1.0], [1.0, 1.0, 1.0]]])
+    got = np.asarray(networks.next_values(v, passable))[0]  # (2, 3, 4): up, down, left, right
+    np.testing.assert_allclose(got[0, 0], [0.1, 0.4, 0.1, 0.1])
+    np.testing.assert_allclose(got[1, 1], [0.5, 0.5, 0.4, 0.6])
+    np.testing.assert_allclose(got[0, 2], [0.3, 0.6, 0.3, 0.3])
+    # Against the loop on random maps (agent at every cell).
+    obs = np.asarray(_grid_obs(jax.random.key(3), 6, (4, 5)))
+    vals = np.asarray(jax.random.uniform(jax.random.key(4), (6, 4, 5)))
+    every = np.asarray(networks.next_values(jnp.asarray(vals), jnp.asarray(1.0 - obs[..., 0])))
+    for n in range(6):
+        r, c = np.argwhere(obs[n, ..., 3] > 0)[0]
+        np.testing.assert_allclose(every[n, r, c], _values_after_each_move(vals[n : n + 1], obs[n : n + 1])[0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_plan_term_ranks_moves_by_the_plan_far_from_the_goal(seed):
+    # With the head's output layer at zero, Q is plan_scale * v(s') alone. On a corridor 40 moves
+    # long (walls above it and hazards below at random, so each cell's goal logit differs) the
+    # prior's initial plan points every cell at the goal, where the values differ by ~0.9 ** 40 *
+    # 0.1 ~ 1e-3 at the far end. With the goal map's old off-goal level (logit -3, prior 6) its
+    # cell-to-cell noise (through (1 - p) * goal) exceeds that: seeds 1 and 3 then turn away.
+    n = 41
+    rng = np.random.default_rng(0)
+    obs = np.zeros((n - 1, 3, n, 4), np.float32)
+    obs[:, 1, n - 1, 2] = 1.0  # the goal at the corridor's right end
+    obs[:, 0, :, 0], obs[:, 2, :, 1] = rng.random((2, n)) < 0.5
+    obs[np.arange(n - 1), 1, np.arange(n - 1), 3] = 1.0  # the agent at each other corridor cell
+    net = ValuePropagationNetwork(hidden=(8,))
+    params = net.init(jax.random.key(seed), jnp.asarray(obs[0]))
+    params["params"]["q"] = jax.tree.map(jnp.zeros_like, params["params"]["q"])
+    q = np.asarray(net.apply(params, jnp.asarray(obs)))
+    assert (q.argmax(-1) == C.RIGHT).all()
+    assert np.all(np.diff(q[:, C.RIGHT]) > 0)  # the value grows toward the goal at every distance
 
 
 def test_relative_values_point_the_way_at_every_distance():
@@ -141,11 +201,12 @@ def test_cell_prior_starts_the_plan_near_bfs():
     obs = np.zeros((1, 7, 7, 4), np.float32)
     obs[0, ..., 0], obs[0, ..., 1], obs[0, ..., 2] = cells == C.WALL, cells == C.HAZARD, cells == C.GOAL
     for seed in range(4):
-        params = ValuePropagationNetwork(hidden=(8,), cell_prior=6.0).init(jax.random.key(seed), jnp.asarray(obs[0]))
-        np.testing.assert_array_equal(params["params"]["cell"]["kernel"], [[0, -6], [0, -6], [6, 0]])
+        params = ValuePropagationNetwork(hidden=(8,)).init(jax.random.key(seed), jnp.asarray(obs[0]))
+        np.testing.assert_array_equal(params["params"]["cell"]["kernel"], [[0, -6], [0, -6], [14, 0]])
         _, goal, prop = (np.asarray(a)[0, ..., 0] for a in _plan_maps(params, jnp.asarray(obs)))
         free, blocked = cells == C.EMPTY, (cells == C.WALL) | (cells == C.HAZARD)
-        assert goal[cells == C.GOAL].min() > 0.8 and goal[cells != C.GOAL].max() < 0.2
+        # The goal map off the goal is the floor of every value ((1 - p) * goal): far under 0.9 ** 40.
+        assert goal[cells == C.GOAL].min() > 0.99 and goal[cells != C.GOAL].max() < 3e-3
         assert prop[free].min() > 0.7 and prop[blocked].max() < 0.1
 
 

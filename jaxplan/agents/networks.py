@@ -17,6 +17,7 @@ from jaxplan.agents.value_iteration import value_iteration
 
 NUM_ACTIONS = 4
 VALUE_FLOOR = 1e-6  # value propagation network: the smallest divisor of the relative values (v is 0 far from a goal)
+READOUT_FEATURES = 72  # value propagation network: the Q head's inputs per cell (see its docstring)
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 # Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
 # a debugger and the bench (``reference_value_iteration``), read when a config's network is first
@@ -351,6 +352,19 @@ def max_propagation(goal: chex.Array, propagation: chex.Array, iterations: int) 
     return v
 
 
+def next_values(v: chex.Array, passable: chex.Array) -> chex.Array:
+    """v, passable (N, H, W) -> (N, H, W, 4): for each cell and action (up, down, left, right),
+    ``v`` at the cell the action leads to: the neighbour where it is passable (``passable`` 1
+    inside the map off walls, 0 elsewhere), the cell itself where a wall or the border blocks the
+    move (the env leaves the agent in place)."""
+    pv = jnp.pad(v, ((0, 0), (1, 1), (1, 1)))
+    pp = jnp.pad(passable, ((0, 0), (1, 1), (1, 1)))
+    moves = [(slice(None, -2), slice(1, -1)), (slice(2, None), slice(1, -1))]  # up, down
+    moves += [(slice(1, -1), slice(None, -2)), (slice(1, -1), slice(2, None))]  # left, right
+    out = [jnp.where(pp[:, r, c] > 0, pv[:, r, c], v) for r, c in moves]
+    return jnp.stack(out, axis=-1)
+
+
 class ValuePropagationNetwork(nn.Module):
     """obs (..., H, W, 4) ``"grid"`` channels (wall, hazard, goal, agent) -> Q (..., 4).
 
@@ -361,15 +375,16 @@ class ValuePropagationNetwork(nn.Module):
     steps of ``max_propagation`` (one set of weights, every map size); then the agent's cell is
     read out: its 3x3 neighbourhood of (layout, v, v over its max there, goal, propagation), 72
     features, through ``hidden`` dense layers to the Q head (dueling: the value stream through
-    layers of its own). Where the value iteration network averages its neighbours (a softmax),
+    layers of its own), plus ``plan_scale * v(s')`` per action (``plan_readout``, s' the cell the
+    action leads to). Where the value iteration network averages its neighbours (a softmax),
     this takes their max, so a value decays by the learned propagation per move along the
-    shortest path only; the relative values (the best neighbour reads 1) tell the readout the
-    way at any distance, where ``v`` itself falls as ``propagation ** d``.
+    shortest path only.
 
-    Measured (random 8x8 maps, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; the prior at
-    6): without the relative values 99.1% success, 82.3% on paths of 14+ moves, 80.8% on 16x16
-    maps never trained on; with them 99.7%, 92.7% and 86.9%. The walk uphill on ``v`` alone (two
-    seeds read back) solved 100% of the 8x8 maps and 95-98% of 24x24 ones: the readout limits.
+    Why the parts (random 8x8 maps, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; success,
+    on paths of 14+ moves, then on 16x16 / 24x24 maps never trained on): the relative values (the
+    best neighbour reads 1 at any distance) 99.1 -> 99.7%, 82.3 -> 92.7%, 80.8 -> 86.9 / 59.3%;
+    the goal map's off-goal floor lowered (``goal_logit``, ``goal_prior``) 99.6%, 90.3%, 88.9 /
+    65.0%; with ``plan_readout`` too 100.0% (every seed), 100%, 97.4 / 84.8%.
     Interface as ``ValueIterationNetwork`` (``every_cell``, ``other``).
     """
 
@@ -381,17 +396,31 @@ class ValuePropagationNetwork(nn.Module):
     every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
     separate_value: bool = True
     # Initial logits before the cell's own path: propagation sigmoid(2.2) = 0.90 (the recipe's
-    # discount), so values carry across the map; goal map sigmoid(-3) = 0.05 (off the goal).
+    # discount), so values carry across the map; goal map sigmoid(-8) = 3e-4 off the goal. Each
+    # cell's value is at least (1 - propagation) * goal, so the goal map off the goal is a floor
+    # under which a plan cannot reach: at sigmoid(-3) = 0.05 (before) it stopped values ~30 moves
+    # from the goal (0.9 ** 30 ~ 0.005 ~ 0.1 * 0.05), at 3e-4 ~80.
     propagation_logit: float = 2.2
-    goal_logit: float = -3.0
+    goal_logit: float = -8.0
     # A direct (linear) path from each cell's own (wall, hazard, goal) to the two logits, its
-    # kernel initialised to +cell_prior from the goal to the goal map and -cell_prior from walls and
-    # hazards to the propagation: the plan starts close to BFS's and training refines it. Measured
-    # (random 8x8, DQN, 4 seeds, 500k env steps, 1,000 held-out maps; readout without the
-    # relative values): no direct path 85.8% (one seed of four 46.1%: its propagation collapsed to
-    # ~0 and never recovered); the path at 0 98.4% (98.0-99.1), 14+ moves 59.7%; at 6 99.1%
-    # (98.2-99.7), 14+ moves 82.3%.
+    # kernel initialised to -cell_prior from walls and hazards to the propagation and +goal_prior
+    # from the goal to the goal map (so the goal's logit starts at -8 + 14 = 6: 0.998): the plan
+    # starts close to BFS's and training refines it. Measured (random 8x8, DQN, 4 seeds, 500k env
+    # steps, 1,000 held-out maps; readout without the relative values): no direct path 85.8% (one
+    # seed of four 46.1%: its propagation collapsed to ~0 and never recovered); the path at 0
+    # 98.4% (98.0-99.1), 14+ moves 59.7%; at 6 99.1% (98.2-99.7), 14+ moves 82.3%.
     cell_prior: float = 6.0
+    goal_prior: float = 14.0
+    # Q(s, a) = head(features) + plan_scale * v(s'), s' the cell action a leads to (``next_values``):
+    # the form of Q = r + gamma * V(s') with V read from the plan, the head fitting the rest (the
+    # rewards of hazards, bumps and the goal, all local). Far from the goal the actions' values
+    # differ by ~v * (1 - gamma ** 2), under the head's own error; the plan's term keeps that
+    # difference exact. Measured (as above, with the lower goal floor): without it 99.6%, 90.3%,
+    # 88.9 / 65.0%; with the neighbour's value on every move (a wall's for a bump; for dueling less
+    # its mean) 99.8%, 96.0%, 93.0 / 75.9%; with the value of the cell the move leads to 100.0%,
+    # 100%, 97.4 / 84.8% (Dueling 100.0%, 100%, 96.8 / 83.9%). In dueling the term is added to
+    # V + (A - mean A) as it is, a third stream of fixed form.
+    plan_readout: bool = True
 
     @nn.compact
     def __call__(self, obs: chex.Array, other: chex.Array | None = None):
@@ -403,8 +432,8 @@ class ValuePropagationNetwork(nn.Module):
         hidden = nn.relu(
             nn.Dense(16, kernel_init=kernel_init, bias_init=bias_init, name="map_hidden")(neighbourhoods(layout))
         )
-        prior = self.cell_prior
-        cell_kernel = jnp.array([[0.0, -prior], [0.0, -prior], [prior, 0.0]])  # (wall, hazard, goal) -> logits
+        prior, goal_prior = self.cell_prior, self.goal_prior
+        cell_kernel = jnp.array([[0.0, -prior], [0.0, -prior], [goal_prior, 0.0]])  # (wall, hazard, goal) -> logits
         cell = nn.Dense(2, use_bias=False, kernel_init=lambda *_: cell_kernel, name="cell")(layout[..., :3])
         goal_logit = nn.Dense(
             1, kernel_init=kernel_init, bias_init=nn.initializers.constant(self.goal_logit), name="goal"
@@ -418,12 +447,18 @@ class ValuePropagationNetwork(nn.Module):
         v = max_propagation(goal[..., 0], propagation[..., 0], steps)[..., None]
         around = neighbourhoods(v)  # (N, H, W, 9)
         relative = around / jnp.maximum(jnp.max(around, axis=-1, keepdims=True), VALUE_FLOOR)
-        features = jnp.concatenate(
-            [neighbourhoods(layout), around, relative, neighbourhoods(goal), neighbourhoods(propagation)], axis=-1
-        )  # (N, H, W, 72)
+        parts = [neighbourhoods(layout), around, relative, neighbourhoods(goal), neighbourhoods(propagation)]
+        if self.plan_readout:  # then v(s') per action, 4 more columns (not the head's input)
+            parts.append(next_values(v[..., 0], layout[..., 3] * (1.0 - layout[..., 0])))
+        features = jnp.concatenate(parts, axis=-1)  # (N, H, W, 72 or 76)
+        plan_scale = self.param("plan_scale", nn.initializers.constant(1.0), ()) if self.plan_readout else None
 
-        def heads(inputs):  # the Q head on each of ``inputs`` (..., 72), one set of layers
-            return _q_heads(inputs, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
+        def heads(inputs):  # the Q head on each of ``inputs`` (..., 72 or 76), one set of layers
+            own = [x[..., :READOUT_FEATURES] for x in inputs]
+            qs = _q_heads(own, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
+            if plan_scale is None:
+                return qs
+            return [q + plan_scale * x[..., READOUT_FEATURES:] for x, q in zip(inputs, qs, strict=True)]
 
         return _read_out(features, obs, other, self.every_cell, heads)
 

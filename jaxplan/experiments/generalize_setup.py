@@ -17,8 +17,9 @@ from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, name
 
 PROG = "generalize.py"
 # Part of every cell's identity: bumped when trained results change for the same config (3: the
-# VIN's dueling head got a value stream of its own), so cells of an earlier version train again.
-SCHEMA = "jaxplan.generalize/3"
+# VIN's dueling head got a value stream of its own; 4: MVProp's readout of the plan per action and
+# its goal map's prior), so cells of an earlier version train again.
+SCHEMA = "jaxplan.generalize/4"
 ALGORITHMS = DQN_ALGORITHMS  # the tabular learner has no observation of a new map
 DEFAULT_SIZES = ("5x5", "8x8")
 DEFAULT_SEEDS = 4  # the issue's bar is over 4 seeds (more seeds, tighter intervals: --seeds 8)
@@ -53,9 +54,20 @@ TARGET_RATIO = 1.10
 #   neighbours' values relative to their max added to the readout (the network now): 99.7%
 #   (92.7%), 86.9 / 59.3%. Tried and dropped (2 seeds unless said): a linear readout (no hidden
 #   layer) 92.5% (29.0%), its plan lost the goal; Q = m * head(v / m), m the neighbourhood's max
-#   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). The walk uphill on
-#   a trained value map (two seeds read back) solves 100% of the 8x8 held-out maps and 95-98% of the 24x24 ones (100%
-#   up to 29 moves): the readout, not the plan, limits the larger sizes. Speed: in one sitting
+#   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). Read back
+#   (2026-12-18, the default run's 8x8 Double cell, 1,000 held-out maps per size), the walk
+#   uphill on the trained value map solved 100% of 8x8 maps (the Q head's walk 99.4-99.8%, 81-94%
+#   at 14+ moves) but only 53-68% of 24x24 ones: each value is at least (1 - p) * goal, and the
+#   goal map off the goal (sigmoid(-3) = 0.05 at init, noisy from cell to cell) set a floor the
+#   plan could not pass ~30 moves out; with that map zeroed off the goal, the same walk solved
+#   98% of 24x24 maps. Where the Q walk left the uphill walk, the best neighbour's value was
+#   0.05-0.16 and Q's top two actions 0.01-0.02 apart: the head's error. Two changes, each
+#   measured (4 seeds): the goal map's initial logit -8 (goal prior 14, so the goal starts at
+#   0.998): 99.6% (90.3%), 88.9 / 65.0%; and Q = head + plan_scale * v(s'), s' the cell each
+#   action leads to (the network now): 100.0% every seed (100%), 97.4 / 84.8%; Dueling 100.0%
+#   (100%), 96.8 / 83.9%. With the neighbour's value for every move instead (a wall's for a bump,
+#   dueling less its mean): DQN 99.8% (96.0%), 93.0 / 75.9%, Double 99.8% (95.2%), 92.8 / 75.4%,
+#   Double + Dueling 99.7% (91.9%), 92.8 / 74.7%. Speed: in one sitting
 #   (2 seeds, 99.4k steps, cold cache) MVProp trained in 56 s against the VIN's 67 s, compiles
 #   included (``make bench``'s one-row cells: 4,914 against 4,002 env steps/s).
 # - network, before (``--network vin``): the value iteration network
@@ -159,6 +171,9 @@ class Settings:
     algorithms: tuple[str, ...] = ALGORITHMS
     sizes: tuple[tuple[int, int], ...] = ((5, 5), (8, 8))
     eval_sizes: tuple[tuple[int, int], ...] = ()  # held-out sizes scored only, never trained on
+    # Train each size on a mix of map sizes from this one up to it, padded with walls in its frame
+    # (``map="random-hxw-HxW"``); None: on maps of that size only.
+    mix_from: tuple[int, int] | None = None
     seeds: int = DEFAULT_SEEDS
     seed: int = 0
     steps: int | None = None  # None: ``default_steps`` per size
@@ -184,6 +199,7 @@ class Settings:
         d = dataclasses.asdict(self)
         d["sizes"] = [size_name(s) for s in self.sizes]
         d["eval_sizes"] = [size_name(s) for s in self.eval_sizes]
+        d["mix_from"] = None if self.mix_from is None else size_name(self.mix_from)
         d["hidden"] = list(self.hidden)
         d["algorithms"] = list(self.algorithms)
         return d
@@ -191,6 +207,14 @@ class Settings:
 
 def size_name(shape: tuple[int, int]) -> str:
     return f"{shape[0]}x{shape[1]}"
+
+
+def training_map(shape: tuple[int, int], settings: Settings) -> str:
+    """The training map distribution's name on ``shape``: ``random-HxW``, or with ``mix_from``
+    ``random-hxw-HxW`` (every size from hxw to HxW, padded with walls in the HxW frame)."""
+    if settings.mix_from is None or settings.mix_from == shape:
+        return f"random-{size_name(shape)}"
+    return f"random-{size_name(settings.mix_from)}-{size_name(shape)}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,6 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma list of further sizes HxW that every trained agent is scored on, never trained on"
         f" (size generalization; default {','.join(DEFAULT_EVAL_SIZES)} less the trained sizes; none: no such"
         " scoring)",
+    )
+    p.add_argument(
+        "--mix-from",
+        default=None,
+        help="train each --sizes size HxW on a mix of map sizes from this one (hxw) up to HxW, every episode a"
+        " random size at a random place in the HxW frame, the rest walls (default: HxW maps only)",
     )
     p.add_argument(
         "--seeds", type=int_at_least(1), default=None, help=f"seeds per algorithm and size (default {DEFAULT_SEEDS})"
@@ -297,10 +327,23 @@ def parse_args(argv: list[str] | None = None) -> Settings:
                 f"--eval-sizes: {size_name(shape)} is also in --sizes (agents trained on it are scored there"
                 " already); list only sizes nobody trains on"
             )
+    mix_from = None
+    if a.mix_from is not None:
+        mixes = _sizes(a.mix_from, a.walls, a.hazards, "--mix-from")
+        if len(mixes) != 1:
+            raise UsageError(f"--mix-from: {a.mix_from!r} lists {len(mixes)} sizes; rule: one size hxw (e.g. 4x4)")
+        mix_from = mixes[0]
+        for shape in sizes:
+            if mix_from[0] > shape[0] or mix_from[1] > shape[1]:
+                raise UsageError(
+                    f"--mix-from: {size_name(mix_from)} is larger than --sizes {size_name(shape)} on some side;"
+                    " rule: the mix runs from it up to each trained size, so give a size no larger than every one"
+                )
     settings = Settings(
         algorithms=names(a.algorithms, "--algorithms", ALGORITHMS, ALIASES) if a.algorithms else ALGORITHMS,
         sizes=sizes,
         eval_sizes=eval_sizes,
+        mix_from=mix_from,
         seeds=a.seeds or (QUICK["seeds"] if q else DEFAULT_SEEDS),
         seed=a.seed,
         steps=a.steps or (QUICK["steps"] if q else None),
@@ -351,7 +394,7 @@ def training_config(algorithm: str, shape: tuple[int, int], settings: Settings):
     total = learning_starts + rows * log_every
     fields = dict(RECIPE)
     fields.update(
-        map=f"random-{size_name(shape)}",
+        map=training_map(shape, settings),
         network=settings.network,
         hidden=tuple(settings.hidden),
         lr=settings.lr,

@@ -531,6 +531,12 @@ def scored_sizes(doc: dict) -> list[str]:
     return sorted({n for by_alg in sg.values() for row in by_alg.values() for n in row}, key=_cells)
 
 
+def trained_label(doc: dict, size: str) -> str:
+    """What agents of a trained size saw: ``"8x8"``, or with ``--mix-from 4x4`` ``"4x4..8x8 mix"``."""
+    mix = doc["settings"].get("mix_from")
+    return size if mix in (None, size) else f"{mix}..{size} mix"
+
+
 def _size_generalization_lines(doc: dict) -> list[str]:
     """The success table of every trained agent on every held-out size (same parameters)."""
     sg = doc.get("size_generalization") or {}
@@ -557,7 +563,7 @@ def _size_generalization_lines(doc: dict) -> list[str]:
                 r = row.get(n)
                 text = "n/a" if r is None else f"{pct(r['success'])} ({fmt_ci(r['length_ratio'], 3)}x)"
                 cells.append(f"**{text}**" if r and r["trained_on"] else text)
-            lines.append(f"| {size} | {_label(alg)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {trained_label(doc, size)} | {_label(alg)} | " + " | ".join(cells) + " |")
     lines.append("| | random walk (H*W moves) | " + " | ".join(pct(walk[n]["success"]) for n in names) + " |")
     per_seed = [
         f"{size} {alg} on {n}: " + ", ".join(f"{100 * v:.1f}%" for v in r["per_seed_success"])
@@ -593,7 +599,7 @@ def figure_size_generalization(path: Path, doc: dict) -> Path:
                 ls=styles[i % 4],
                 marker="o",
                 capsize=2,
-                label=f"{_label(alg)}, trained on {size}",
+                label=f"{_label(alg)}, trained on {trained_label(doc, size)}",
             )
             own = [k for k, n in enumerate(names) if row[n]["trained_on"]]
             ax.plot([x[k] for k in own], v[own], "s", ms=9, mfc="none", color=_color(alg))
@@ -635,8 +641,14 @@ def summary_markdown(doc: dict) -> str:
         "",
         "## Setup",
         "",
-        f"- Training: every episode resets onto a fresh random reachable map drawn inside the compiled loop"
-        f" (`map='random-HxW'`, split 'train'); observation `grid` (wall, hazard, goal, agent planes) into a"
+        "- Training: every episode resets onto a fresh random reachable map drawn inside the compiled loop"
+        + (
+            " (`map='random-HxW'`, split 'train')"
+            if s.get("mix_from") is None
+            else f" of a random size from {s['mix_from']} up to the trained size, at a random place in that frame,"
+            " the rest walls (`map='random-hxw-HxW'`, split 'train')"
+        )
+        + f"; observation `grid` (wall, hazard, goal, agent planes) into a"
         f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}; Adam lr {doc['recipe']['lr']}"
         + (
             f" (a cosine down to {doc['recipe']['lr_decay_to']:g}x of it over the run),"
