@@ -18,6 +18,7 @@ from jaxplan.env.maps import parse
 from jaxplan.experiments import generalize as G
 from jaxplan.experiments import generalize_setup as S
 from jaxplan.experiments import heldout as H
+from jaxplan.report import generalize as R
 from jaxplan.training import evaluation, loop
 from jaxplan.training.sources import map_source
 
@@ -363,6 +364,10 @@ def test_settings_defaults_and_quick():
     assert mixed.mix_from == (4, 4) and mixed.to_dict()["mix_from"] == "4x4" and s.mix_from is None
     assert S.training_config("dqn", (8, 8), mixed).map == "random-4x4-8x8"
     assert S.training_config("dqn", (4, 4), mixed).map == "random-4x4"
+    # The report names what such agents saw.
+    assert R.trained_label({"settings": mixed.to_dict()}, "8x8") == "4x4..8x8 mix"
+    assert R.trained_label({"settings": mixed.to_dict()}, "4x4") == "4x4"
+    assert R.trained_label({"settings": s.to_dict()}, "8x8") == "8x8"
 
 
 def _run(*args, timeout=900):

@@ -566,7 +566,7 @@ def _size_generalization_lines(doc: dict) -> list[str]:
             lines.append(f"| {trained_label(doc, size)} | {_label(alg)} | " + " | ".join(cells) + " |")
     lines.append("| | random walk (H*W moves) | " + " | ".join(pct(walk[n]["success"]) for n in names) + " |")
     per_seed = [
-        f"{size} {alg} on {n}: " + ", ".join(f"{100 * v:.1f}%" for v in r["per_seed_success"])
+        f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(f"{100 * v:.1f}%" for v in r["per_seed_success"])
         for size, by_alg in sg.items()
         for alg, row in by_alg.items()
         for n, r in row.items()
@@ -645,8 +645,8 @@ def summary_markdown(doc: dict) -> str:
         + (
             " (`map='random-HxW'`, split 'train')"
             if s.get("mix_from") is None
-            else f" of a random size from {s['mix_from']} up to the trained size, at a random place in that frame,"
-            " the rest walls (`map='random-hxw-HxW'`, split 'train')"
+            else f", of a random size from {s['mix_from']} up to the trained size at a random place in that"
+            " frame, the rest walls (`map='random-hxw-HxW'`, split 'train')"
         )
         + f"; observation `grid` (wall, hazard, goal, agent planes) into a"
         f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}; Adam lr {doc['recipe']['lr']}"
