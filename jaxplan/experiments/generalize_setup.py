@@ -56,10 +56,11 @@ TARGET_RATIO = 1.10
 #   layer) 92.5% (29.0%), its plan lost the goal; Q = m * head(v / m), m the neighbourhood's max
 #   value, 91.8% (16.1%) without the prior, 98.2% (62.1%) with it (4 seeds). Read back
 #   (2026-12-18, the default run's 8x8 Double cell, 1,000 held-out maps per size), the walk
-#   uphill on the trained value map solved 100% of 8x8 maps (the Q head's walk 99.4-99.8%, 81-94%
-#   at 14+ moves) but only 53-68% of 24x24 ones: each value is at least (1 - p) * goal, and the
-#   goal map off the goal (sigmoid(-3) = 0.05 at init, noisy from cell to cell) set a floor the
-#   plan could not pass ~30 moves out; with that map zeroed off the goal, the same walk solved
+#   uphill on the trained value map (walls refused, hazards allowed) solved 100% of 8x8 maps
+#   (the Q head's walk 99.4-99.8%, 81-94% at 14+ moves) but only 53-68% of 24x24 ones: each
+#   value is at least (1 - p) * goal, and the goal map off the goal (sigmoid(-3) = 0.05 at init,
+#   noisy from cell to cell) set a floor the plan could not pass ~30 moves out (the earlier 95-98%
+#   refused hazards too); with that map zeroed off the goal, the same walk solved
 #   98% of 24x24 maps. Where the Q walk left the uphill walk, the best neighbour's value was
 #   0.05-0.16 and Q's top two actions 0.01-0.02 apart: the head's error. Two changes, each
 #   measured (4 seeds): the goal map's initial logit -8 (goal prior 14, so the goal starts at
