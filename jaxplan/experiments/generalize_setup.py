@@ -70,10 +70,11 @@ TARGET_RATIO = 1.10
 #   dueling less its mean): DQN 99.8% (96.0%), 93.0 / 75.9%, Double 99.8% (95.2%), 92.8 / 75.4%,
 #   Double + Dueling 99.7% (91.9%), 92.8 / 74.7%. Not kept yet: the head's part scaled by the
 #   neighbourhood's largest value m (Q = m * head + plan_scale * v(s')): DQN 100.0% (99.2%), 97.1 /
-#   85.3%, 71.4% on 32x32; Dueling 100.0% (98.4%), 97.8 / 91.3%, 80.1% (against 96.8 / 83.9%
-#   without it); Double and Double + Dueling not measured. Trained on a mix of sizes 4x4..8x8
-#   (``--mix-from 4x4``) instead of 8x8 alone: DQN 100.0%, 96.8 / 81.4%, Double + Dueling 100.0%,
-#   97.6 / 85.6%: no gain beyond the seeds' spread. Speed: in one sitting
+#   85.3%, 71.4% on 32x32; Double 99.9% (97.6%), 97.0 / 88.8%, 79.3%; Dueling 100.0% (98.4%),
+#   97.8 / 91.3%, 80.1%; Double + Dueling 99.9% (96.0%), 95.4 / 80.3%, 63.5% (the default run:
+#   81.0-85.2% on 24x24, 61.0-67.3% on 32x32): better for three, worse for the fourth. Trained
+#   on a mix of sizes 4x4..8x8 (``--mix-from 4x4``) instead of 8x8 alone: DQN 100.0%, 96.8 /
+#   81.4%, Double + Dueling 100.0%, 97.6 / 85.6%: no gain beyond the seeds' spread. Speed: in one sitting
 #   (2 seeds, 99.4k steps, cold cache) MVProp trained in 56 s against the VIN's 67 s, compiles
 #   included (``make bench``'s one-row cells: 4,914 against 4,002 env steps/s).
 # - network, before (``--network vin``): the value iteration network
