@@ -49,8 +49,8 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
 @pytest.mark.slow
 def test_bench_pure_path_and_warm_cache_workloads(tmp_path):
     """The README's pure ``make_train`` path and a compile from a warm persistent cache run, the
-    warm compile skips most of XLA's work, and with the traced programs stored too (what the
-    entry points do) most of the tracing as well."""
+    warm compile skips most of XLA's work, with the traced programs stored too most of the
+    tracing as well, and with their executables (what the entry points do) the lowering too."""
     only = ["paper-5x5/paper/256/pure", "paper-5x5/paper/256/cache-warm"]
     cmd = [sys.executable, str(SCRIPT), "--steps", "600", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
@@ -61,6 +61,8 @@ def test_bench_pure_path_and_warm_cache_workloads(tmp_path):
     assert warm["xla_s"] < rows["paper-5x5/paper/256/pure"]["xla_s"] / 2
     stored = rows["paper-5x5/paper/256/cache-warm-stored"]  # matched by the cache-warm prefix
     assert stored["trace_s"] < warm["trace_s"] / 2 and stored["xla_s"] < rows["paper-5x5/paper/256/pure"]["xla_s"] / 2
+    traced = rows["paper-5x5/paper/256/cache-warm-traced"]  # the store without executables
+    assert traced["trace_s"] < warm["trace_s"] / 2 and stored["trace_s"] < traced["trace_s"]
 
 
 # --------------------------------------------------------------------------- the NumPy baseline

@@ -40,8 +40,22 @@ def no_tracing(monkeypatch):
         monkeypatch.setattr(loop, name, refuse)
 
 
-def entries(folder):
-    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+def entries(folder, suffix=exported.ENTRY_SUFFIX):
+    """The store's traced entries (or, with ``suffix``, its executables) by file name."""
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(suffix)) if folder.exists() else []
+
+
+def executables(folder):
+    return entries(folder, exported.EXECUTABLE_SUFFIX)
+
+
+def no_compiling(monkeypatch):
+    """Make lowering any stored program fail: what runs now must be a stored executable."""
+
+    def refuse(self, leaves):
+        raise AssertionError("a program was lowered")
+
+    monkeypatch.setattr(exported._Entry, "lower", refuse)
 
 
 def test_the_store_is_off_unless_set():
@@ -59,13 +73,54 @@ def test_a_stored_program_is_bitwise_the_program_and_a_new_process_reads_it_with
     assert digest(first) == digest(tiny_paper_run)  # the run with the store off
     assert "jit(train_one)" in [e["fun"] for e in events]  # compile logs still name the program
     (name,) = entries(store)  # one program (the one-shot run), no temporary left
-    assert name.endswith(exported.ENTRY_SUFFIX)
+    (exe,) = executables(store)  # and its executable
+    assert len(list(store.iterdir())) == 2
 
     fresh_process(monkeypatch)
     no_tracing(monkeypatch)
-    again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    no_compiling(monkeypatch)
+    with runtime.compile_events() as events:
+        again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(again) == digest(tiny_paper_run)
-    assert entries(store) == [name]
+    assert not [e for e in events if e["fun"] == "jit(train_one)"]  # loaded, not compiled
+    assert entries(store) == [name] and executables(store) == [exe]
+
+
+def test_without_executables_a_new_process_compiles_the_stored_trace(store, monkeypatch, tiny_paper_run):
+    monkeypatch.setenv(exported.NO_EXECUTABLES_ENV, "1")
+    jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert len(entries(store)) == 1 and executables(store) == []
+    fresh_process(monkeypatch)
+    no_tracing(monkeypatch)
+    with runtime.compile_events() as events:
+        again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(again) == digest(tiny_paper_run)
+    assert "jit(train_one)" in [e["fun"] for e in events]
+    assert executables(store) == []
+
+
+def test_an_unreadable_executable_is_compiled_again_and_replaced(store, monkeypatch, tiny_paper_run):
+    jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    (exe,) = executables(store)
+    (store / exe).write_bytes(b"not an executable")
+    fresh_process(monkeypatch)
+    no_tracing(monkeypatch)  # the traced entry is still good: only the compile runs again
+    with pytest.warns(UserWarning, match="compiled program .* unreadable"):
+        again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
+    assert digest(again) == digest(tiny_paper_run)
+    assert executables(store) == [exe] and (store / exe).read_bytes() != b"not an executable"
+    fresh_process(monkeypatch)
+    no_compiling(monkeypatch)
+    assert digest(jaxplan.train(TINY_PAPER, seeds=3, devices=1)) == digest(tiny_paper_run)
+
+
+def test_the_executable_key_covers_compiler_options_xla_flags_and_the_host(monkeypatch):
+    base = exported.executable_fingerprint({"a": "1"})
+    assert exported.executable_fingerprint({"a": "2"}) != base
+    assert exported.executable_fingerprint(None) != base
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert exported.executable_fingerprint({"a": "1"}) != base
+    assert exported.host_cpu() in base and len(exported.host_cpu()) > 10
 
 
 @pytest.mark.slow
@@ -76,9 +131,11 @@ def test_a_chunked_run_through_the_store_is_bitwise_the_run_without(store, monke
     stored = jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)
     assert digest(stored) == digest(plain)
     assert len(entries(store)) == 4  # init, run(4 rows), run(the last 2 rows), evaluate
+    assert len(executables(store)) == 4
 
     fresh_process(monkeypatch)
     no_tracing(monkeypatch)
+    no_compiling(monkeypatch)
     assert digest(jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)) == digest(plain)
 
 
@@ -107,6 +164,8 @@ def test_an_unreadable_entry_is_traced_again_and_replaced(store, monkeypatch, ti
     jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     (name,) = entries(store)
     (store / name).write_bytes(b"not a stored program")
+    for exe in executables(store):  # with its executable gone too, the trace is needed
+        (store / exe).unlink()
     fresh_process(monkeypatch)
     with pytest.warns(UserWarning, match="unreadable"):
         again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)

@@ -40,6 +40,7 @@ from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
+from jaxplan.training.exported import NO_EXECUTABLES_ENV
 from jaxplan.training.files import atomic_write
 from jaxplan.training.programs import XLA_DEFAULTS_ENV
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
@@ -55,7 +56,8 @@ WORKLOADS = (
     # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
     # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
     # cached (train, compiled from a warm persistent cache), stored (cached, and traced programs
-    # kept too: ``training.exported``, what the entry points do), reference (train with the value
+    # and their executables kept too: ``training.exported``, what the entry points do), traced
+    # (stored without executables: ``$JAXPLAN_NO_EXECUTABLES``), reference (train with the value
     # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), xla-defaults (train compiled
     # with XLA's default options: ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
@@ -63,6 +65,7 @@ WORKLOADS = (
     ("paper-5x5/paper/256/xla-defaults", "xla-defaults", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm-stored", "stored", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/cache-warm-traced", "traced", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/auto", "train", "paper", "paper-5x5", 256, AUTO),
     *[(f"paper-5x5/paper/{n}/2dev", "train", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
@@ -153,6 +156,9 @@ def run_one(
     if kind == "xla-defaults":  # read when the program is made, below
         os.environ[XLA_DEFAULTS_ENV] = "1"
         kind = "train"
+    if kind == "traced":  # read when a program is stored and loaded, below
+        os.environ[NO_EXECUTABLES_ENV] = "1"
+        kind = "stored"
     if kind == "stored":  # the entry points' settings: the persistent cache and the store beside it
         use_compilation_cache(os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_default_prng_impl", prng)  # every key below (seed_keys) uses it
@@ -297,7 +303,7 @@ def main(argv=None) -> int:
         cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices), prng]
         env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
         with tempfile.TemporaryDirectory() as cache:
-            if kind in ("cached", "stored"):  # a first process fills a fresh persistent cache; the second is timed
+            if kind in ("cached", "stored", "traced"):  # a first process fills a fresh cache; the second is timed
                 env |= {"JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
                 subprocess.run(cmd, capture_output=True, text=True, env=env)
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -324,7 +330,7 @@ def main(argv=None) -> int:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
         r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        trainer = r["kind"] in ("train", "pure", "cached", "stored", "reference", "xla-defaults")
+        trainer = r["kind"] in ("train", "pure", "cached", "stored", "traced", "reference", "xla-defaults")
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
         if r.get("useful_flops"):
             r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9

@@ -23,8 +23,20 @@ An entry's file name is a sha256 of everything that fixes the traced program:
 
 An entry is one pickle of the serialized ``Exported``, the outputs' pytree structure (as a
 skeleton with ``0`` leaves) and its key text; it is written atomically (``files.atomic_write``).
+
+Beside each entry the store keeps the program's compiled executable (``.jaxexe``, written after
+its first compile; ``jax.experimental.serialize_executable``): a later process that finds it
+loads it and runs, with neither lowering (which on CPU starts LAPACK by importing SciPy, a
+sixth of a second) nor a lookup in the XLA cache. The ``paper`` preset at 256 seeds starts in
+about half the time of the entry path (0.30 s against 0.61 s, measured in alternated fresh
+processes). Its key adds what fixes the compiled code: the compiler options, ``$XLA_FLAGS``,
+the backend's platform version and the host CPU (model and instruction set flags).
+``JAXPLAN_NO_EXECUTABLES=1`` keeps the store to traced programs (a debugger's switch: every
+process then compiles, or loads from XLA's cache).
+
 Like the XLA cache beside it, the store loads what is in it: keep it in a folder only you
-write to. An entry that cannot be read is reported (a warning), traced again and replaced.
+write to. An entry that cannot be read is reported (a warning), traced (or compiled) again
+and replaced.
 """
 
 from __future__ import annotations
@@ -33,6 +45,7 @@ import functools
 import hashlib
 import os
 import pickle
+import platform
 import threading
 import warnings
 from collections.abc import Callable, Sequence
@@ -46,6 +59,8 @@ from jaxplan.training.files import atomic_write
 from jaxplan.training.programs import program
 
 ENTRY_SUFFIX = ".jaxexport"
+EXECUTABLE_SUFFIX = ".jaxexe"  # a compiled executable beside an entry
+NO_EXECUTABLES_ENV = "JAXPLAN_NO_EXECUTABLES"  # "1": keep no executables (traced programs only)
 FORMAT = 1  # bump when an entry's layout changes
 
 # JAX settings that change what a function traces to (the rest change only logging, caching
@@ -100,6 +115,40 @@ def fingerprint() -> str:
     return repr((*versions, source_digest(), env, flags))
 
 
+@functools.cache
+def host_cpu() -> str:
+    """The host CPU as compiled code depends on it: model name and instruction set flags (from
+    ``/proc/cpuinfo`` on Linux, else ``platform``'s machine and processor)."""
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                name, _, value = line.partition(":")
+                name = name.strip()
+                if name in ("model name", "flags", "Features", "CPU implementer", "CPU part"):
+                    fields.setdefault(name, value.strip())
+                if not line.strip() and fields:  # the first processor's block is enough
+                    break
+    except OSError:
+        pass
+    if not fields:
+        fields = {"machine": platform.machine(), "processor": platform.processor()}
+    return repr(sorted(fields.items()))
+
+
+def executable_fingerprint(compiler_options: dict | None) -> str:
+    """What fixes a compiled executable beyond its traced program: the compiler options,
+    ``$XLA_FLAGS``, the backend's platform version and the host CPU (one line of text)."""
+    device = jax.local_devices()[0]
+    options = sorted((compiler_options or {}).items())
+    return repr((options, os.environ.get("XLA_FLAGS", ""), device.client.platform_version, host_cpu()))
+
+
+def executables_on() -> bool:
+    """Whether the store keeps compiled executables too (unless ``$JAXPLAN_NO_EXECUTABLES`` is 1)."""
+    return os.environ.get(NO_EXECUTABLES_ENV, "") != "1"
+
+
 def signature(leaves: Sequence[Any], in_tree) -> str:
     """The input pytree's structure and each leaf's shape, dtype and weak type (one line)."""
     avals = []
@@ -109,27 +158,82 @@ def signature(leaves: Sequence[Any], in_tree) -> str:
     return f"{in_tree} {' '.join(avals)}"
 
 
-class _Entry(NamedTuple):
-    call: Any  # jax.jit of the exported program: the flat leaves -> the flat output leaves
-    out_tree: Any  # the outputs' PyTreeDef
-    in_shardings: Sequence | None  # the shardings to put the leaves in first (several devices)
+class _Entry:
+    """One (program, input signature) of the store: its executable, compiled on first use (or
+    loaded from the store), and how to place its inputs and rebuild its outputs.
+
+    Exactly one of ``jitted`` (a ``jax.jit`` of the exported program: flat leaves -> flat
+    output leaves) and ``blob`` (a stored executable, loaded on first use) is set."""
+
+    def __init__(self, out_tree, in_shardings, devices, exe_path: Path, exe_text: str, jitted=None, blob=None):
+        self.out_tree = out_tree  # the outputs' PyTreeDef
+        self.in_shardings = in_shardings  # the shardings to put the leaves in first (several devices)
+        self.devices, self.exe_path, self.exe_text = devices, exe_path, exe_text
+        self.jitted, self.blob = jitted, blob
+        self.compiled: Any = None  # jax.stages.Compiled, once made
+        self._lock = threading.Lock()
 
     def place(self, leaves: list) -> list:
         """The input leaves in the exported program's shardings (as they are on one device)."""
         return leaves if self.in_shardings is None else jax.device_put(leaves, list(self.in_shardings))
 
+    def lower(self, leaves: list):
+        """``jitted``'s ``jax.stages.Lowered`` for the placed ``leaves``, or ``None`` for a
+        stored executable (nothing to lower)."""
+        return None if self.jitted is None else self.jitted.lower(*leaves)
+
+    def compile(self, leaves: list, lowered=None) -> Any:
+        """The executable (made once): the stored one loaded, else ``lowered`` (or ``leaves``
+        lowered) compiled and, when executables are kept, stored."""
+        with self._lock:
+            if self.compiled is None:
+                if self.blob is not None:
+                    from jax.experimental.serialize_executable import deserialize_and_load
+
+                    blob, in_skeleton, out_skeleton = self.blob
+                    in_tree, out_tree = jax.tree.structure(in_skeleton), jax.tree.structure(out_skeleton)
+                    self.compiled = deserialize_and_load(blob, in_tree, out_tree, execution_devices=self.devices)
+                    self.blob = None
+                else:
+                    self.compiled = (lowered or self.lower(leaves)).compile()
+                    self._store()
+        return self.compiled
+
+    def __call__(self, leaves: list) -> list:
+        """The flat output leaves for the placed input ``leaves``."""
+        return self.compiled(*leaves) if self.compiled is not None else self.compile(leaves)(*leaves)
+
+    def _store(self) -> None:
+        """Write the executable beside the traced entry: one pickle of (the serialized executable
+        and its flat input and output structures as skeletons), the outputs' skeleton, the key."""
+        if not executables_on():
+            return
+        from jax.experimental.serialize_executable import serialize
+
+        def skeleton(tree):
+            return jax.tree.unflatten(tree, [0] * tree.num_leaves)
+
+        try:
+            blob, in_tree, out_tree = serialize(self.compiled)
+            executable = (blob, skeleton(in_tree), skeleton(out_tree))
+            atomic_write(self.exe_path, pickle.dumps((executable, skeleton(self.out_tree), self.exe_text)))
+        except Exception as e:  # noqa: BLE001 -- a backend that cannot serialize, a full disk: run on
+            message = f"compiled program {self.exe_path}: not stored ({e}); the next process compiles it again"
+            warnings.warn(message, stacklevel=4)
+
 
 class _Lowered(NamedTuple):
     """``ExportedProgram.lower``'s result: ``compile()`` gives a callable of the program's pytrees."""
 
-    lowered: Any  # jax.stages.Lowered
+    lowered: Any  # jax.stages.Lowered; None for a stored executable
     entry: _Entry | None  # None: the program itself was lowered (store off)
+    leaves: list | None = None  # the entry's placed input leaves
 
     def compile(self) -> Callable:
-        compiled = self.lowered.compile()
         entry = self.entry
         if entry is None:
-            return compiled
+            return self.lowered.compile()
+        compiled = entry.compile(self.leaves or [], self.lowered)
 
         def call(*args):
             return jax.tree.unflatten(entry.out_tree, compiled(*entry.place(jax.tree.leaves(args))))
@@ -176,7 +280,7 @@ class ExportedProgram:
         if folder is None:
             return self.top(*args)
         entry, leaves = self._entry(folder, args)
-        return jax.tree.unflatten(entry.out_tree, entry.call(*leaves))
+        return jax.tree.unflatten(entry.out_tree, entry(leaves))
 
     def lower(self, *args) -> _Lowered:
         """Like ``jax.jit(...).lower``, through the store when one is set (for timing the
@@ -185,7 +289,7 @@ class ExportedProgram:
         if folder is None:
             return _Lowered(self.top.lower(*args), None)
         entry, leaves = self._entry(folder, args)
-        return _Lowered(entry.call.lower(*leaves), entry)
+        return _Lowered(entry.lower(leaves), entry, leaves)
 
     def _entry(self, folder: Path, args: tuple) -> tuple[_Entry, list]:
         """The entry for ``args`` (made or read on first use) and their leaves, placed."""
@@ -203,32 +307,63 @@ class ExportedProgram:
         return Mesh(np.asarray(self.devices), ("seeds",))
 
     def _load_or_export(self, folder: Path, text: str, leaves: list, in_tree) -> _Entry:
-        path = folder / (hashlib.sha256(text.encode()).hexdigest() + ENTRY_SUFFIX)
-        exported, out_tree = None, None
-        if path.exists():
+        exe_text = f"{text}\n{executable_fingerprint(self.compiler_options)}"
+        exe_path = folder / (hashlib.sha256(exe_text.encode()).hexdigest() + EXECUTABLE_SUFFIX)
+        in_shardings = self._in_shardings(len(leaves))
+        if executables_on() and exe_path.exists():
             try:
-                blob, skeleton, stored_text = pickle.loads(path.read_bytes())
-                if stored_text != text:
+                blob, skeleton, stored_text = pickle.loads(exe_path.read_bytes())
+                if stored_text != exe_text:
                     raise ValueError("its key text differs from this program's (a hash collision?)")
-                exported, out_tree = jax.export.deserialize(bytearray(blob)), jax.tree.structure(skeleton)
-            except Exception as e:  # noqa: BLE001 -- any unreadable entry is traced again and replaced
-                warnings.warn(f"exported program {path}: unreadable ({e}); tracing it again", stacklevel=3)
-                exported = None
+                out_tree = jax.tree.structure(skeleton)
+                return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, blob=blob)
+            except Exception as e:  # noqa: BLE001 -- any unreadable executable is compiled again and replaced
+                warnings.warn(f"compiled program {exe_path}: unreadable ({e}); compiling it again", stacklevel=3)
+        exported, out_tree = self._read(folder, text)
         if exported is None:
             exported, out_tree = self._export(leaves, in_tree)
             skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
+            path = self._path(folder, text)
             try:
                 atomic_write(path, pickle.dumps((bytes(exported.serialize()), skeleton, text)))
             except OSError as e:  # a full disk or a folder not ours: train on, and say so
                 message = f"exported program {path}: not stored ({e}); the next process traces it again"
                 warnings.warn(message, stacklevel=3)
-        in_shardings = exported.in_shardings_jax(self._mesh()) if len(self.devices) > 1 else None
 
         def call(*flat_leaves):
             return exported.call(*flat_leaves)
 
         call.__name__ = call.__qualname__ = exported.fun_name  # compile logs and accounting name the program
-        return _Entry(jax.jit(call, compiler_options=self.compiler_options), out_tree, in_shardings)
+        jitted = jax.jit(call, compiler_options=self.compiler_options)
+        return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, jitted=jitted)
+
+    @staticmethod
+    def _path(folder: Path, text: str) -> Path:
+        """The traced entry's file for the key ``text``."""
+        return folder / (hashlib.sha256(text.encode()).hexdigest() + ENTRY_SUFFIX)
+
+    def _read(self, folder: Path, text: str) -> tuple[Any, Any]:
+        """The stored ``Exported`` for ``text`` and its outputs' structure, or ``(None, None)``
+        when there is none or it cannot be read (a warning)."""
+        path = self._path(folder, text)
+        if not path.exists():
+            return None, None
+        try:
+            blob, skeleton, stored_text = pickle.loads(path.read_bytes())
+            if stored_text != text:
+                raise ValueError("its key text differs from this program's (a hash collision?)")
+            return jax.export.deserialize(bytearray(blob)), jax.tree.structure(skeleton)
+        except Exception as e:  # noqa: BLE001 -- any unreadable entry is traced again and replaced
+            warnings.warn(f"exported program {path}: unreadable ({e}); tracing it again", stacklevel=4)
+            return None, None
+
+    def _in_shardings(self, n: int) -> list | None:
+        """Every input leaf's sharding (the seed axis over the devices), ``None`` on one device."""
+        if len(self.devices) == 1:
+            return None
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        return [NamedSharding(self._mesh(), PartitionSpec("seeds"))] * n
 
     def _export(self, leaves: list, in_tree):
         """Trace and lower ``fn`` on flat leaves: the ``Exported`` and the outputs' structure."""
