@@ -7,15 +7,18 @@ import numpy as np
 import pytest
 
 from jaxplan.agents.networks import (
+    PLAIN_DUELING_ENV,
     SMALL_KERNEL_ENTRIES,
     UNROLL_MAX,
     QNetwork,
     QTable,
     ValueIterationNetwork,
+    _dueling_combine,
     _flat_lecun_normal,
     _flat_normal,
     _matmul,
     _small_matmul,
+    _sum_last,
     make_network,
     neighbourhoods,
     vin_iterations,
@@ -332,3 +335,66 @@ def test_small_kernels_take_the_small_matmul_and_gradients_match_dense():
     np.testing.assert_allclose(lo, lo_ref, rtol=1e-6)
     for a, b in zip(jax.tree.leaves(grads), jax.tree.leaves(grads_ref), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- the dueling head's adds
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, 6, 8])
+def test_sum_last_equals_the_sum_over_the_last_axis(n):
+    x = jax.random.normal(KEY, (5, 2, n))
+    got = _sum_last(x)
+    assert got.shape == (5, 2, 1)
+    np.testing.assert_allclose(got, x.sum(-1, keepdims=True), rtol=1e-6, atol=1e-6)
+
+
+def test_sum_last_of_four_adds_halves_pairwise_by_hand():
+    x = jnp.array([[1.0, 2.0, 4.0, 8.0]])
+    assert float(_sum_last(x)[0, 0]) == 15.0
+    # (x0 + x2) + (x1 + x3), in float32: 1e8 + (-1e8) first, then 1 + 1
+    y = jnp.array([[1e8, 1.0, -1e8, 1.0]], jnp.float32)
+    assert float(_sum_last(y)[0, 0]) == 2.0
+
+
+@pytest.mark.parametrize("lead", [(), (7,), (3, 32)])
+def test_dueling_combine_value_and_gradients_match_mean_and_autodiff(lead):
+    kv, ka, kg = jax.random.split(KEY, 3)
+    value = jax.random.normal(kv, (*lead, 1))
+    advantage = jax.random.normal(ka, (*lead, 4))
+    g = jax.random.normal(kg, (*lead, 4))
+
+    def reference(v, a):
+        return v + a - jnp.mean(a, axis=-1, keepdims=True)
+
+    def via(f):
+        y, vjp = jax.vjp(f, value, advantage)
+        return (y, *vjp(g))
+
+    for a, b in zip(via(_dueling_combine), via(reference), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    q = _dueling_combine(value, advantage)
+    np.testing.assert_allclose(q.mean(-1), value[..., 0], rtol=1e-5, atol=1e-6)  # mean_a Q = V
+
+
+def test_dueling_update_has_no_reduce_over_the_actions():
+    # The paper's 2 -> 10 -> (1, 4) dueling network on a batch of 32, vmapped: the only reductions
+    # left in value and gradients are the biases' sums over the batch (none over the 4 actions).
+    module = QNetwork(hidden=(10,), dueling=True, init_scheme="tutorial")
+    obs = jnp.ones((32, 2))
+    params = jax.tree.map(lambda x: jnp.stack([x, x]), module.init(jax.random.key(1), obs[0]))
+    loss = jax.vmap(jax.value_and_grad(lambda p: jnp.sum(module.apply(p, obs) ** 2)))
+    hlo = jax.jit(loss).lower(params).as_text()
+    reduces = [line for line in hlo.splitlines() if "stablehlo.reduce" in line]
+    assert len(reduces) == 4  # the biases of Dense_0, value and advantage, and the loss's sum
+
+
+def test_the_plain_dueling_switch_gives_the_mean_and_the_same_q(monkeypatch):
+    module = QNetwork(hidden=(10,), dueling=True, init_scheme="tutorial")
+    obs = jax.random.normal(KEY, (6, 2))
+    params = module.init(jax.random.key(1), obs[0])
+    fast = module.apply(params, obs)
+    monkeypatch.setenv(PLAIN_DUELING_ENV, "1")
+    plain = module.apply(params, obs)
+    np.testing.assert_allclose(fast, plain, rtol=1e-6, atol=1e-6)
+    hlo = jax.jit(module.apply).lower(params, obs).as_text()
+    assert "stablehlo.reduce" in hlo  # the mean is a reduce again

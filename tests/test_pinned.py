@@ -9,7 +9,9 @@ state and metrics, and its summary), and the numbers of ``compare.py --quick``'s
 The value iteration network's case was re-pinned when its Bellman steps became a fused scan,
 and again when their backward pass was rewritten (float rounding both times: the evaluation
 digest held); the plain steps behind the reference switch
-still reproduce the old digests bitwise (``random-vin-reference``).
+still reproduce the old digests bitwise (``random-vin-reference``). The default preset's case
+(Double + Dueling) was re-pinned when the dueling head's mean became adds (float rounding; the
+evaluation digest held); ``$JAXPLAN_PLAIN_DUELING`` reproduces the old digests bitwise.
 
 The digests hold for one JAX version on one kind of CPU (XLA's code generation differs between
 releases and CPUs): pinned for two kinds (``CPU_KIND``), they skip with any other JAX release.
@@ -114,7 +116,10 @@ PINNED_ORIGINAL = {
         "evaluation": "dd819312e57d7a830b543e0d",
         "q_table": "c8a29db72211160be57674bb",
     },
-    "default-batched-lr": {
+    # Not re-pinned on this kind since the dueling head became adds (``networks._dueling_combine``):
+    # the test skips; the reference switch reproduces the old digests (``...-plain-dueling``).
+    "default-batched-lr": None,
+    "default-batched-lr-plain-dueling": {
         "state": "c6106b92646c3fce6cf5216f",
         "metrics": "8245bdb1fa930251dd9f6f80",
         "evaluation": "3e127ec1e564b1423efe4287",
@@ -146,7 +151,16 @@ PINNED_EPYC_AVX2 = {
         "evaluation": "dd819312e57d7a830b543e0d",
         "q_table": "34a9dcfc46f7dfa5891755fb",
     },
+    # Re-pinned when the dueling head's mean and its backward sums became adds
+    # (``networks._dueling_combine``; float rounding: the evaluation digest held).
     "default-batched-lr": {
+        "state": "55fff0230c00e89c86ea54c2",
+        "metrics": "5e2a0d207dbe095db4176f9f",
+        "evaluation": "3e127ec1e564b1423efe4287",
+        "q_table": "80e4abff6430ba332b7b94d2",
+    },
+    # As pinned before: ``jnp.mean`` and autodiff (``$JAXPLAN_PLAIN_DUELING``).
+    "default-batched-lr-plain-dueling": {
         "state": "20f4d766c9aa4b4a56687da9",
         "metrics": "0ab184cfe2a8863235cbbf87",
         "evaluation": "3e127ec1e564b1423efe4287",
@@ -196,13 +210,36 @@ def vin_reference(monkeypatch):
     forget()
 
 
+@pytest.fixture
+def plain_dueling(monkeypatch):
+    """The dueling head's reference (``jnp.mean`` and autodiff), for this test only."""
+    from jaxplan.agents.networks import PLAIN_DUELING_ENV
+    from jaxplan.training import loop, programs
+
+    def forget():  # the switch is read when a network is traced: no trace may be reused across it
+        loop.parts.cache_clear()
+        programs.clear()
+        jax.clear_caches()
+
+    monkeypatch.setenv(PLAIN_DUELING_ENV, "1")
+    forget()
+    yield
+    forget()
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_train_reproduces_the_pinned_digests(name):
+    if PINNED[name] is None:
+        pytest.skip(f"{name}: not re-pinned on this CPU kind since its program changed (see PINNED_ORIGINAL)")
     assert result_digests(CASES[name]()) == PINNED[name]
 
 
 def test_the_vin_reference_switch_reproduces_the_old_program_bitwise(vin_reference):
     assert result_digests(CASES["random-vin"]()) == PINNED["random-vin-reference"]
+
+
+def test_the_plain_dueling_switch_reproduces_the_old_program_bitwise(plain_dueling):
+    assert result_digests(CASES["default-batched-lr"]()) == PINNED["default-batched-lr-plain-dueling"]
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -269,6 +306,11 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
 # False there; keep_best and lr_decay_to, see the test) dropped: pinned at a594b12 (its whole
 # results.json gave 69a9dc70fb61324c5f432a5d).
 PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
+# Both re-pinned (on epyc-avx2; None: not on the other kind) when the dueling head's mean became
+# adds (``networks._dueling_combine``, float rounding); ``$JAXPLAN_PLAIN_DUELING`` gives the
+# digests above bitwise.
+PINNED_COMPARE_PAPER_ADDS = "b469f42ad42d499a24a7ed4e" if CPU_KIND == "epyc-avx2" else None
+PINNED_COMPARE_ADDS = "930989d4eb360d353e4c1072" if CPU_KIND == "epyc-avx2" else None
 # The whole: re-pinned when the default preset gained exploring starts and its map budget, and
 # again (on epyc-avx2 only; None: not re-pinned on the other kind, whose paper part still is) when
 # keep_best's row score gained the rate of optimal walks from every free cell: only the default
@@ -277,7 +319,16 @@ PINNED_COMPARE = "225de59b65db516a2f1d4556" if CPU_KIND == "epyc-avx2" else None
 
 
 @pytest.mark.slow
-def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
+@pytest.mark.parametrize("head", ["adds", "plain-dueling"])
+def test_compare_quick_reproduces_the_pinned_numbers(tmp_path, monkeypatch, head):
+    from jaxplan.agents.networks import PLAIN_DUELING_ENV
+
+    pinned_paper, pinned_whole = PINNED_COMPARE_PAPER_ADDS, PINNED_COMPARE_ADDS
+    if head == "plain-dueling":
+        monkeypatch.setenv(PLAIN_DUELING_ENV, "1")  # reaches the comparison's process
+        pinned_paper, pinned_whole = PINNED_COMPARE_PAPER, PINNED_COMPARE
+    if pinned_paper is None:
+        pytest.skip("not re-pinned on this CPU kind since the dueling head became adds")
     out = tmp_path / "compare"
     proc = subprocess.run(
         [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--no-cache", "--out", str(out)],
@@ -297,6 +348,6 @@ def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
     for config in paper["configs"].values():
         assert config.pop("exploring_starts") is False
     text = json.dumps(paper, sort_keys=True)
-    assert hashlib.sha256(text.encode()).hexdigest()[:24] == PINNED_COMPARE_PAPER, "the paper preset's results changed"
-    if PINNED_COMPARE is not None:
-        assert hashlib.sha256(whole.encode()).hexdigest()[:24] == PINNED_COMPARE
+    assert hashlib.sha256(text.encode()).hexdigest()[:24] == pinned_paper, "the paper preset's results changed"
+    if pinned_whole is not None:
+        assert hashlib.sha256(whole.encode()).hexdigest()[:24] == pinned_whole

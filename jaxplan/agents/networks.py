@@ -23,6 +23,9 @@ VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled int
 # a debugger and the bench (``reference_value_iteration``), read when a config's network is first
 # made (``training.loop.parts``), so set it before the process trains.
 VIN_REFERENCE_ENV = "JAXPLAN_VIN_REFERENCE"
+# Set (to anything but 0) for the dueling head's reference: ``jnp.mean`` and autodiff in place of
+# ``_dueling_combine``'s adds; read when a network is traced, so set it before the process trains.
+PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
 # Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
 # ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
 # both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
@@ -130,6 +133,51 @@ def _initializers(init: str):
     return _flat_lecun_normal, nn.initializers.zeros
 
 
+def _sum_last(x: chex.Array) -> chex.Array:
+    """``x.sum(-1, keepdims=True)`` as adds, no reduce: halves added pairwise while the length
+    is even (4 actions: ``(x0 + x2) + (x1 + x3)``), then what is left in order."""
+    while x.shape[-1] > 1 and x.shape[-1] % 2 == 0:
+        half = x.shape[-1] // 2
+        x = x[..., :half] + x[..., half:]
+    total = x[..., :1]
+    for k in range(1, x.shape[-1]):
+        total = total + x[..., k : k + 1]
+    return total
+
+
+@jax.custom_vjp
+def _dueling_combine(value: chex.Array, advantage: chex.Array) -> chex.Array:
+    """``value + advantage - mean_a advantage``: value (..., 1), advantage (..., A) -> Q (..., A),
+    with the mean and the backward pass's sums over the A actions as adds (``_sum_last``). With
+    ``jnp.mean`` and autodiff, XLA:CPU runs three reductions over the 4 actions per call (the
+    mean, its transpose, the value's broadcast transposed), which under ``vmap`` it hands to
+    YNNPACK: the ``paper`` preset's Dueling trainer ran 7x slower than plain DQN's at 256 seeds
+    (34.4 s against 4.9 s, ``make bench``'s ``paper-5x5/paper-dueling`` rows)."""
+    return value + advantage - _sum_last(advantage) / advantage.shape[-1]
+
+
+def _dueling_combine_fwd(value, advantage):
+    return _dueling_combine(value, advantage), None
+
+
+def _dueling_combine_bwd(_, g):
+    total = _sum_last(g)  # (..., 1): dQ/dV summed over the actions
+    return total, g - total / g.shape[-1]
+
+
+_dueling_combine.defvjp(_dueling_combine_fwd, _dueling_combine_bwd)
+
+
+def _dueling(value: chex.Array, advantage: chex.Array) -> chex.Array:
+    """The dueling head's ``Q = V + (A - mean_a A)``: ``_dueling_combine`` for a short action axis,
+    or ``jnp.mean`` and autodiff (the reference) with ``$JAXPLAN_PLAIN_DUELING`` set (to anything
+    but 0) or more than ``UNROLL_MAX`` actions. The two agree up to float rounding."""
+    plain = os.environ.get(PLAIN_DUELING_ENV, "") not in ("", "0")
+    if plain or advantage.shape[-1] > UNROLL_MAX:
+        return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+    return _dueling_combine(value, advantage)
+
+
 def _q_heads(
     inputs: Sequence[chex.Array],
     hidden: Sequence[int],
@@ -168,7 +216,7 @@ def _q_heads(
             return q(h)
         a = advantage(h)
         h_value = stream(x, value_layers) if separate_value else h
-        return value(h_value) + a - jnp.mean(a, axis=-1, keepdims=True)
+        return _dueling(value(h_value), a)
 
     return [head(x) for x in inputs]
 

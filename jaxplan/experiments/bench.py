@@ -33,7 +33,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxplan.agents.networks import VIN_REFERENCE_ENV
+from jaxplan.agents.networks import PLAIN_DUELING_ENV, VIN_REFERENCE_ENV
 from jaxplan.config import Config, preset
 from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
@@ -49,6 +49,7 @@ NAME_WIDTH = 37  # characters of the workload column (the longest name)
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
+DUELING = "paper-dueling"  # the paper preset's Dueling DQN (the comparison's improved head)
 GENERALIZE = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (max-propagation network)
 VIN = "generalize-vin"  # the same cell with the value iteration network (``--network vin``)
 WORKLOADS = (
@@ -58,7 +59,8 @@ WORKLOADS = (
     # cached (train, compiled from a warm persistent cache), stored (cached, and traced programs
     # and their executables kept too: ``training.exported``, what the entry points do), traced
     # (stored without executables: ``$JAXPLAN_NO_EXECUTABLES``), reference (train with the value
-    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), xla-defaults (train compiled
+    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), plain-dueling (train with the
+    # dueling head's ``jnp.mean`` and autodiff: ``$JAXPLAN_PLAIN_DUELING``), xla-defaults (train compiled
     # with XLA's default options: ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
@@ -73,6 +75,8 @@ WORKLOADS = (
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
     ("paper-5x5/default/64/auto", "train", "default", "paper-5x5", 64, AUTO),
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
+    (f"paper-5x5/{DUELING}/256", "train", DUELING, "paper-5x5", 256, 1),
+    (f"paper-5x5/{DUELING}/256/plain-dueling", "plain-dueling", DUELING, "paper-5x5", 256, 1),
     (f"paper-5x5/{H64}/64", "train", H64, "paper-5x5", 64, 1),
     (f"paper-5x5/{H64}/64/auto", "train", H64, "paper-5x5", 64, AUTO),
     # make generalize's default cell (2 seeds on one device; one metrics row of its default length)
@@ -138,6 +142,8 @@ def gemm_rate(size: int = 512, repeats: int = 5) -> dict:
 def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
     if preset_name == H64:
         return preset("dqn", "paper", map=map_name, hidden=(64, 64), **overrides)
+    if preset_name == DUELING:
+        return preset("dueling", "paper", map=map_name, **overrides)
     if preset_name in (GENERALIZE, VIN):
         settings = Settings(network="vin") if preset_name == VIN else Settings()
         return dataclasses.replace(training_config("dqn", random_map_shape(map_name), settings), **overrides)
@@ -152,6 +158,9 @@ def run_one(
     use_cpu_devices(devices)  # before any JAX work
     if kind == "reference":  # read when the network is made, below
         os.environ[VIN_REFERENCE_ENV] = "1"
+        kind = "train"
+    if kind == "plain-dueling":  # read when the network is traced, below
+        os.environ[PLAIN_DUELING_ENV] = "1"
         kind = "train"
     if kind == "xla-defaults":  # read when the program is made, below
         os.environ[XLA_DEFAULTS_ENV] = "1"
@@ -330,7 +339,16 @@ def main(argv=None) -> int:
         r["x_baseline"] = r["steps_per_s"] / base["steps_per_s"] if base and timed else None
         r["x_numpy"] = r["steps_per_s"] / numpy_base["steps_per_s"] if numpy_base and timed else None
         ceiling = env_ceiling.get((r["seeds"], min(r["devices"], 2)))  # 4dev: against the 2-device ceiling
-        trainer = r["kind"] in ("train", "pure", "cached", "stored", "traced", "reference", "xla-defaults")
+        trainer = r["kind"] in (
+            "train",
+            "pure",
+            "cached",
+            "stored",
+            "traced",
+            "reference",
+            "xla-defaults",
+            "plain-dueling",
+        )
         r["frac_env_ceiling"] = r["steps_per_s"] / ceiling if ceiling and trainer else None
         if r.get("useful_flops"):
             r["useful_gflops"] = r["useful_flops"] * r["steps_per_s"] / 1e9
