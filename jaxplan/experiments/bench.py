@@ -45,7 +45,6 @@ from jaxplan.training.files import atomic_write
 from jaxplan.training.programs import XLA_DEFAULTS_ENV
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
 
-NAME_WIDTH = 37  # characters of the workload column (the longest name)
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
@@ -91,6 +90,9 @@ WORKLOADS = (
     ("buffer/paper/64/x1", "buffer1", "paper", "paper-5x5", 64, 1),
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
+
+
+NAME_WIDTH = max(len(w[0]) for w in WORKLOADS)  # characters of the workload column
 
 
 def _peak_rss_mb() -> float:
