@@ -188,16 +188,50 @@ SHARDED = """
     stored = digest(jaxplan.train(TINY_PAPER, seeds=4))
     programs._PROGRAMS = collections.OrderedDict()  # a new process
     loop.make_train = None  # nothing may be traced now
-    again = digest(jaxplan.train(TINY_PAPER, seeds=4))
-    print(plain == stored == again)
+    again = digest(jaxplan.train(TINY_PAPER, seeds=4))  # read back: the executable, loaded
+    print(len(list(exported.store().glob("*" + exported.EXECUTABLE_SUFFIX))), plain == stored == again)
 """
+
+
+WARM_XLA_CACHE = """
+    import sys
+    sys.path.insert(0, "tests")
+    from jaxplan.training import runtime
+    runtime.use_compilation_cache(sys.argv[1])
+    from helpers import TINY_PAPER, digest
+    import jaxplan
+    print(digest(jaxplan.train(TINY_PAPER, seeds=3, devices=1)))
+"""
+
+
+def test_an_executable_from_the_xla_cache_is_not_stored_and_the_next_process_runs(tmp_path, tiny_paper_run):
+    # XLA:CPU's executable loaded from its persistent cache serializes without its kernels: stored,
+    # the next process would fail ("Function ... not found"). A process that hit the cache stores none.
+    cache = tmp_path / "cache"
+    store = cache / runtime.EXPORTED_SUBDIR
+    cmd = [sys.executable, "-c", textwrap.dedent(WARM_XLA_CACHE), str(cache)]
+    env = {k: v for k, v in subprocess_env().items() if not k.startswith("JAX_COMPILATION_CACHE")}
+
+    def run():
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, timeout=400)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc.stdout.split()[-1]
+
+    assert run() == digest(tiny_paper_run)  # compiled here: the XLA cache, the trace and the executable
+    assert len(executables(store)) == 1
+    for exe in executables(store):
+        (store / exe).unlink()
+    assert run() == digest(tiny_paper_run)  # compiled from the XLA cache: no executable stored
+    assert executables(store) == []
+    assert run() == digest(tiny_paper_run)
 
 
 def test_a_program_sharded_over_two_devices_is_stored_and_read_back(tmp_path):
     cmd = [sys.executable, "-c", textwrap.dedent(SHARDED), str(tmp_path / "exported")]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=subprocess_env(), timeout=400)
+    env = {k: v for k, v in subprocess_env().items() if not k.startswith("JAX_COMPILATION_CACHE")}  # compiled here
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.split()[-1] == "True"
+    assert proc.stdout.split()[-2:] == ["1", "True"]
 
 
 def test_evaluation_programs_go_through_the_store_too(store, monkeypatch, tiny_paper_run):

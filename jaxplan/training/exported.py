@@ -25,7 +25,8 @@ An entry is one pickle of the serialized ``Exported``, the outputs' pytree struc
 skeleton with ``0`` leaves) and its key text; it is written atomically (``files.atomic_write``).
 
 Beside each entry the store keeps the program's compiled executable (``.jaxexe``, written after
-its first compile; ``jax.experimental.serialize_executable``): a later process that finds it
+its first compile in a process, unless XLA's persistent cache supplied it: such an executable
+does not serialize whole on CPU; ``jax.experimental.serialize_executable``): a later process that finds it
 loads it and runs, with neither lowering (which on CPU starts LAPACK by importing SciPy, a
 sixth of a second) nor a lookup in the XLA cache. The ``paper`` preset at 256 seeds starts in
 about half the time of the entry path (0.30 s against 0.61 s, measured in alternated fresh
@@ -57,6 +58,7 @@ import numpy as np
 
 from jaxplan.training.files import atomic_write
 from jaxplan.training.programs import program
+from jaxplan.training.runtime import compile_events
 
 ENTRY_SUFFIX = ".jaxexport"
 EXECUTABLE_SUFFIX = ".jaxexe"  # a compiled executable beside an entry
@@ -195,8 +197,13 @@ class _Entry:
                     self.compiled = deserialize_and_load(blob, in_tree, out_tree, execution_devices=self.devices)
                     self.blob = None
                 else:
-                    self.compiled = (lowered or self.lower(leaves)).compile()
-                    self._store()
+                    with compile_events() as events:
+                        self.compiled = (lowered or self.lower(leaves)).compile()
+                    # Only an executable this process compiled is stored: one XLA:CPU loaded from
+                    # its persistent cache serializes without its kernels (loaded again, it fails
+                    # with "Function ... not found"; tests/test_exported.py).
+                    if not any(e["kind"] == "cache_hit" for e in events):
+                        self._store()
         return self.compiled
 
     def __call__(self, leaves: list) -> list:
