@@ -364,13 +364,15 @@ class ExportedProgram:
             warnings.warn(f"exported program {path}: unreadable ({e}); tracing it again", stacklevel=4)
             return None, None
 
-    def _in_shardings(self, n: int) -> list | None:
-        """Every input leaf's sharding (the seed axis over the devices), ``None`` on one device."""
-        if len(self.devices) == 1:
-            return None
+    def _seed_sharding(self):
+        """The seed axis (every input's and output's first) split over the devices."""
         from jax.sharding import NamedSharding, PartitionSpec
 
-        return [NamedSharding(self._mesh(), PartitionSpec("seeds"))] * n
+        return NamedSharding(self._mesh(), PartitionSpec("seeds"))
+
+    def _in_shardings(self, n: int) -> list | None:
+        """Every input leaf's sharding (as ``_export`` compiles it), ``None`` on one device."""
+        return None if len(self.devices) == 1 else [self._seed_sharding()] * n
 
     def _export(self, leaves: list, in_tree):
         """Trace and lower ``fn`` on flat leaves: the ``Exported`` and the outputs' structure."""
@@ -384,9 +386,7 @@ class ExportedProgram:
 
         flat.__name__ = flat.__qualname__ = getattr(self.fn, "__name__", "program")
         if len(self.devices) > 1:
-            from jax.sharding import NamedSharding, PartitionSpec
-
-            sharding = NamedSharding(self._mesh(), PartitionSpec("seeds"))
+            sharding = self._seed_sharding()
             jitted = jax.jit(flat, in_shardings=sharding, out_shardings=sharding)
         else:
             jitted = jax.jit(flat)
