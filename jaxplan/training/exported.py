@@ -62,7 +62,7 @@ from jaxplan.training.runtime import compile_events
 
 ENTRY_SUFFIX = ".jaxexport"
 EXECUTABLE_SUFFIX = ".jaxexe"  # a compiled executable beside an entry
-NO_EXECUTABLES_ENV = "JAXPLAN_NO_EXECUTABLES"  # "1": keep no executables (traced programs only)
+NO_EXECUTABLES_ENV = "JAXPLAN_NO_EXECUTABLES"  # set (not 0): keep no executables (traced programs only)
 FORMAT = 1  # bump when an entry's layout changes
 
 # JAX settings that change what a function traces to (the rest change only logging, caching
@@ -147,8 +147,9 @@ def executable_fingerprint(compiler_options: dict | None) -> str:
 
 
 def executables_on() -> bool:
-    """Whether the store keeps compiled executables too (unless ``$JAXPLAN_NO_EXECUTABLES`` is 1)."""
-    return os.environ.get(NO_EXECUTABLES_ENV, "") != "1"
+    """Whether the store keeps compiled executables too (unless ``$JAXPLAN_NO_EXECUTABLES`` is set
+    to anything but 0, as jaxplan's other switches read)."""
+    return os.environ.get(NO_EXECUTABLES_ENV, "") in ("", "0")
 
 
 def signature(leaves: Sequence[Any], in_tree) -> str:
