@@ -68,7 +68,7 @@ def test_the_store_is_off_unless_set():
 def test_a_stored_program_is_bitwise_the_program_and_a_new_process_reads_it_without_tracing(
     store, monkeypatch, tiny_paper_run
 ):
-    with runtime.compile_events() as events:
+    with programs.compile_events() as events:
         first = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(first) == digest(tiny_paper_run)  # the run with the store off
     assert "jit(train_one)" in [e["fun"] for e in events]  # compile logs still name the program
@@ -79,7 +79,7 @@ def test_a_stored_program_is_bitwise_the_program_and_a_new_process_reads_it_with
     fresh_process(monkeypatch)
     no_tracing(monkeypatch)
     no_compiling(monkeypatch)
-    with runtime.compile_events() as events:
+    with programs.compile_events() as events:
         again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(again) == digest(tiny_paper_run)
     assert not [e for e in events if e["fun"] == "jit(train_one)"]  # loaded, not compiled
@@ -92,7 +92,7 @@ def test_without_executables_a_new_process_compiles_the_stored_trace(store, monk
     assert len(entries(store)) == 1 and executables(store) == []
     fresh_process(monkeypatch)
     no_tracing(monkeypatch)
-    with runtime.compile_events() as events:
+    with programs.compile_events() as events:
         again = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(again) == digest(tiny_paper_run)
     assert "jit(train_one)" in [e["fun"] for e in events]

@@ -125,7 +125,8 @@ from jaxplan.training.files import atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.loop import seed_keys
 from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
-from jaxplan.training.runtime import compile_events, setup_jax
+from jaxplan.training.programs import compile_events
+from jaxplan.training.runtime import setup_jax
 from jaxplan.training.state import Metrics
 
 SCHEMA = 1  # version of the cell-file format (part of every cell hash)

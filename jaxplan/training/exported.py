@@ -57,8 +57,7 @@ import jax
 import numpy as np
 
 from jaxplan.training.files import atomic_write
-from jaxplan.training.programs import program
-from jaxplan.training.runtime import compile_events
+from jaxplan.training.programs import compile_events, program
 
 ENTRY_SUFFIX = ".jaxexport"
 EXECUTABLE_SUFFIX = ".jaxexe"  # a compiled executable beside an entry

@@ -1,13 +1,16 @@
 """The one cache of compiled programs: every jitted program in jaxplan (training, evaluation,
 map generation, walks) is made once per key here and kept while it is among the most recently
-used ``CACHE_SIZE``; and the XLA options a program is compiled with (``cpu_options``)."""
+used ``CACHE_SIZE``; the XLA options a program is compiled with (``cpu_options``); and the
+compiles and persistent-cache hits of a block of code (``compile_events``)."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+import threading
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import jax
 
@@ -71,3 +74,39 @@ def cached_keys() -> list[tuple]:
 def clear() -> None:
     """Drop every cached program."""
     _PROGRAMS.clear()
+
+
+_LOCAL = threading.local()
+_LISTENING = False
+
+
+def _on_duration(event: str, duration_secs: float, **kw: str | int) -> None:
+    events = getattr(_LOCAL, "events", None)
+    if events is not None and event.endswith("backend_compile_duration"):
+        events.append({"fun": str(kw.get("fun_name", "?")), "seconds": float(duration_secs), "kind": "compile"})
+
+
+def _on_event(event: str, **kw) -> None:
+    events = getattr(_LOCAL, "events", None)
+    if events is not None and event.endswith("compilation_cache/cache_hits"):
+        events.append({"fun": "?", "seconds": 0.0, "kind": "cache_hit"})
+
+
+@contextlib.contextmanager
+def compile_events() -> Iterator[list[dict]]:
+    """The XLA compiles (``{"fun", "seconds", "kind": "compile"}``) and persistent-cache hits
+    (``kind: "cache_hit"``) of this thread inside the block, from ``jax.monitoring``."""
+    global _LISTENING
+    if not _LISTENING:
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        jax.monitoring.register_event_listener(_on_event)
+        _LISTENING = True
+    events: list[dict] = []
+    outer = getattr(_LOCAL, "events", None)
+    _LOCAL.events = events
+    try:
+        yield events
+    finally:
+        _LOCAL.events = outer
+        if outer is not None:
+            outer.extend(events)

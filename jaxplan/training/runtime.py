@@ -7,11 +7,8 @@ a library caller who wants the CPU split calls ``use_cpu_devices()`` before any 
 
 from __future__ import annotations
 
-import contextlib
 import os
-import threading
 import warnings
-from collections.abc import Iterator
 
 ENV_VAR = "JAXPLAN_CPU_DEVICES"
 
@@ -97,41 +94,3 @@ def setup_jax(workers: int | None = None, cache_dir: str | None = None, cache: b
             use_compilation_cache(cache_dir)
         use_cpu_devices(workers)
     return jax.devices()[:workers]
-
-
-_LOCAL = threading.local()
-_LISTENING = False
-
-
-def _on_duration(event: str, duration_secs: float, **kw: str | int) -> None:
-    events = getattr(_LOCAL, "events", None)
-    if events is not None and event.endswith("backend_compile_duration"):
-        events.append({"fun": str(kw.get("fun_name", "?")), "seconds": float(duration_secs), "kind": "compile"})
-
-
-def _on_event(event: str, **kw) -> None:
-    events = getattr(_LOCAL, "events", None)
-    if events is not None and event.endswith("compilation_cache/cache_hits"):
-        events.append({"fun": "?", "seconds": 0.0, "kind": "cache_hit"})
-
-
-@contextlib.contextmanager
-def compile_events() -> Iterator[list[dict]]:
-    """The XLA compiles (``{"fun", "seconds", "kind": "compile"}``) and persistent-cache hits
-    (``kind: "cache_hit"``) of this thread inside the block, from ``jax.monitoring``."""
-    global _LISTENING
-    import jax
-
-    if not _LISTENING:
-        jax.monitoring.register_event_duration_secs_listener(_on_duration)
-        jax.monitoring.register_event_listener(_on_event)
-        _LISTENING = True
-    events: list[dict] = []
-    outer = getattr(_LOCAL, "events", None)
-    _LOCAL.events = events
-    try:
-        yield events
-    finally:
-        _LOCAL.events = outer
-        if outer is not None:
-            outer.extend(events)
