@@ -15,6 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from jaxplan.carry import batched_like
 from jaxplan.env import constants as C
 from jaxplan.env import dynamics
 from jaxplan.env.bfs import UNREACHABLE, bfs_distances
@@ -136,13 +137,15 @@ def rollout(
     start: chex.Array | None = None,
     max_steps: int | None = None,
     noise: Any = None,
+    policy: chex.Array | None = None,
 ) -> Rollout:
     """Walk with ``act(pos (2,), u) -> action ()`` from ``start`` (default ``params.start``)
     until termination or ``max_steps`` moves (default H*W), with the env's one-step rule.
 
     ``noise`` (a pytree with leading axis ``max_steps``, e.g. keys) gives each step its ``u``;
-    without it ``u`` is None. The one walk behind ``greedy_rollout``, ``random_rollout``, the
-    evaluation and the rendered paths.
+    without it ``u`` is None. ``policy``, the table ``act`` reads if any, only speeds up tracing
+    under ``vmap`` (``jaxplan.carry``). The one walk behind ``greedy_rollout``,
+    ``random_rollout``, the evaluation and the rendered paths.
     """
     h, w = params.cells.shape
     max_steps = h * w if max_steps is None else int(max_steps)
@@ -164,6 +167,7 @@ def rollout(
         return carry, pos
 
     init = (start, jnp.array(False), jnp.array(False), jnp.array(False), jnp.array(0, jnp.int32), jnp.float32(0))
+    init = batched_like(init, (start, policy))  # the walk varies wherever its start or policy does
     (_, _, goal, hazard, length, ret), rest = jax.lax.scan(step, init, noise, length=max_steps)
     return Rollout(goal, hazard, length, jnp.concatenate([start[None], rest]), ret)
 
@@ -182,6 +186,7 @@ def greedy_rollout(
     """
     if callable(policy):
         fn = policy
+        table = None
 
         def act(pos, _):
             return fn(pos)
@@ -191,7 +196,7 @@ def greedy_rollout(
         def act(pos, _):
             return table[pos[0], pos[1]]
 
-    return rollout(act, params, start, max_steps)
+    return rollout(act, params, start, max_steps, policy=table)
 
 
 def random_rollout(

@@ -34,6 +34,7 @@ from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair, small_ker
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
+from jaxplan.carry import batched_like
 from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
 from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
@@ -398,6 +399,19 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         v_star=v_star,
         eval_maps=eval_maps,
         best=Best(params, jnp.float32(-jnp.inf), jnp.zeros((), jnp.int32)) if config.keep_best else None,
+    )
+    # Under vmap, what the scans make per seed anyway, per seed from the start (one batching pass
+    # per scan: ``jaxplan.carry``). The counters, the settings and the map stay as they come, and
+    # so does the optimizer's step count (a per-seed count changed Adam's bias correction in the
+    # last bit: XLA:CPU computes a vector's power another way than a scalar's).
+    like = jax.random.key_data(key_run)
+    per_seed = (
+        *("params", "target_params", "buffer", "env_state", "obs"),
+        *("ep_return", "ep_length", "q_running", "v_running", "best"),
+    )
+    state = state.replace(
+        **{f: batched_like(getattr(state, f), like) for f in per_seed},
+        opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
     key, key_act = jax.random.split(state.key)
     bits = jax.random.bits(key_act, (config.learning_starts * noise_per_step(config),))  # flat, see row_noise

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan import planning
+from jaxplan.carry import batched_like
 from jaxplan.config import Config
 from jaxplan.env import GridWorld, make_params
 from jaxplan.env.random_maps import MapDistribution, RandomMapGridWorld, RandomMapState, make_distribution
@@ -138,8 +139,9 @@ class RandomMaps:
 
     def refill(self, key: chex.PRNGKey, state: TrainState) -> TrainState:
         """A fresh pool of training maps for the row's episodes."""
-        env_state = cast(RandomMapState, state.env_state)
-        return state.replace(env_state=self.env.refill(key, env_state, cast(MapDistribution, state.env_params)))
+        env_state = self.env.refill(key, cast(RandomMapState, state.env_state), cast(MapDistribution, state.env_params))
+        # The pool's cursor restarts at 0 for every seed; per seed as the row's scan makes it (``jaxplan.carry``).
+        return state.replace(env_state=batched_like(env_state, jax.random.key_data(key)))
 
     def v_star_at(self, state: TrainState, pos: chex.Array) -> chex.Array:
         """Unknown during training: every episode has its own map (nan)."""
