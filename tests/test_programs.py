@@ -15,6 +15,7 @@ from jaxplan.config import Config, preset
 from jaxplan.training import loop, programs
 
 ELEMENTAL = programs.ELEMENTAL_EMITTERS
+QUICK = programs.ELEMENTAL_EMITTERS | programs.QUICK_LLVM  # small networks without a dueling head
 
 
 def test_small_kernels_by_hand():
@@ -32,20 +33,22 @@ def test_small_kernels_by_hand():
 
 
 @pytest.mark.parametrize(
-    "config, elemental",
+    "config, options",
     [
-        (TINY_PAPER, True),  # 2 -> 10 -> 4: every layer unrolled
-        (preset("double_dueling", "paper", map="paper-5x5"), True),
-        (preset("tabular", "paper", map="paper-5x5"), True),  # a 25 x 4 table
-        (preset("tabular", "default", map="rooms-16x16"), False),  # 256 cells x 4
-        (preset("dqn", "default", map="paper-5x5"), False),  # 64 x 64
-        (preset("dqn", "paper", map="paper-5x5", hidden=(64, 64)), False),
-        (Config(algorithm="dqn", map="random-5x5", obs_mode="grid", network="vin", hidden=(16,)), False),
-        (Config(algorithm="dqn", map="paper-5x5", obs_mode="grid", network="cnn", hidden=(8,)), False),
+        (TINY_PAPER, QUICK),  # 2 -> 10 -> 4: every layer unrolled
+        (preset("double", "paper", map="paper-5x5"), QUICK),
+        (preset("double_dueling", "paper", map="paper-5x5"), ELEMENTAL),  # ran 0.7x as fast at -O1
+        (preset("dueling", "paper", map="paper-5x5"), ELEMENTAL),
+        (preset("tabular", "paper", map="paper-5x5"), QUICK),  # a 25 x 4 table
+        (preset("tabular", "default", map="rooms-16x16"), None),  # 256 cells x 4
+        (preset("dqn", "default", map="paper-5x5"), None),  # 64 x 64
+        (preset("dqn", "paper", map="paper-5x5", hidden=(64, 64)), None),
+        (Config(algorithm="dqn", map="random-5x5", obs_mode="grid", network="vin", hidden=(16,)), None),
+        (Config(algorithm="dqn", map="paper-5x5", obs_mode="grid", network="cnn", hidden=(8,)), None),
     ],
 )
-def test_compiler_options_choose_the_elemental_emitters_for_small_networks_only(config, elemental):
-    assert loop.compiler_options(config) == (ELEMENTAL if elemental else None)
+def test_compiler_options_choose_the_elemental_emitters_for_small_networks_only(config, options):
+    assert loop.compiler_options(config) == options
 
 
 def test_the_switch_and_an_unknown_option_give_xla_defaults(monkeypatch):
@@ -56,7 +59,7 @@ def test_the_switch_and_an_unknown_option_give_xla_defaults(monkeypatch):
     assert programs.cpu_options(ELEMENTAL) is None
     assert loop.compiler_options(TINY_PAPER) is None
     monkeypatch.setenv(programs.XLA_DEFAULTS_ENV, "0")
-    assert loop.compiler_options(TINY_PAPER) == ELEMENTAL
+    assert loop.compiler_options(TINY_PAPER) == QUICK
 
 
 def test_programs_of_either_option_are_cached_apart(monkeypatch):
@@ -64,14 +67,22 @@ def test_programs_of_either_option_are_cached_apart(monkeypatch):
     monkeypatch.setenv(programs.XLA_DEFAULTS_ENV, "1")
     jaxplan.train(TINY_PAPER, seeds=2, devices=1)
     keys = [k for k in programs.cached_keys() if k[:2] == (TINY_PAPER.static_key(), "train")]
-    assert sorted(k[-1] for k in keys) == sorted([repr(ELEMENTAL), repr(None)])
+    assert sorted(k[-1] for k in keys) == sorted([repr(QUICK), repr(None)])
 
 
-@pytest.mark.parametrize("config", [TINY_PAPER, preset("tabular", "paper", map="tutorial-4x4", total_steps=1001)])
+@pytest.mark.parametrize(
+    "config",
+    [
+        TINY_PAPER,
+        preset("tabular", "paper", map="tutorial-4x4", total_steps=1001),
+    ],
+    ids=["paper-dqn", "tabular"],
+)
 def test_the_elemental_emitters_change_no_result(monkeypatch, config):
-    """The same run compiled both ways: bitwise equal, except ``bias_mean`` (a mean over the
-    map's cells, which the two code generators reduce in another order): equal to 1e-6."""
-    assert loop.compiler_options(config) == ELEMENTAL
+    """The same run compiled both ways (ours: the elemental emitters, and LLVM's -O1 without a
+    dueling head): bitwise equal, except ``bias_mean`` (a mean over the map's cells, which the two
+    code generators reduce in another order): equal to 1e-6."""
+    assert loop.compiler_options(config) in (ELEMENTAL, QUICK)
     ours = jaxplan.train(config, seeds=3, devices=1)
     monkeypatch.setenv(programs.XLA_DEFAULTS_ENV, "1")
     xla = jaxplan.train(config, seeds=3, devices=1)

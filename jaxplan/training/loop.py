@@ -89,11 +89,15 @@ def _small_network(config: Config) -> bool:
 
 
 def compiler_options(config: Config) -> dict | None:
-    """``jax.jit``'s ``compiler_options`` for ``config``'s programs: XLA:CPU's elemental emitters
-    for a network of small weight matrices only (``networks.small_kernels``: faster compiles, the
-    same outputs; measured in ``programs.ELEMENTAL_EMITTERS``), else ``None`` (XLA's defaults).
+    """``jax.jit``'s ``compiler_options`` for ``config``'s programs: for a network of small weight
+    matrices only (``networks.small_kernels``) XLA:CPU's elemental emitters, and LLVM's -O1 unless
+    it has a dueling head (faster compiles, the same outputs; measured in
+    ``programs.ELEMENTAL_EMITTERS`` and ``programs.QUICK_LLVM``), else ``None`` (XLA's defaults).
     Pass them to your own ``jax.jit`` of ``make_train(config)`` to compile it as the driver does."""
-    return programs.cpu_options(programs.ELEMENTAL_EMITTERS) if _small_network(config) else None
+    if not _small_network(config):
+        return None
+    quick = {} if config.dueling else programs.QUICK_LLVM
+    return programs.cpu_options(programs.ELEMENTAL_EMITTERS | quick)
 
 
 def as_typed_key(key) -> chex.PRNGKey:
