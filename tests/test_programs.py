@@ -40,6 +40,7 @@ def test_small_kernels_by_hand():
         (preset("double_dueling", "paper", map="paper-5x5"), ELEMENTAL),  # ran 0.7x as fast at -O1
         (preset("dueling", "paper", map="paper-5x5"), ELEMENTAL),
         (preset("tabular", "paper", map="paper-5x5"), QUICK),  # a 25 x 4 table
+        (preset("dqn", "paper", map="random-8x8"), ELEMENTAL),  # rounded differently at -O1
         (preset("tabular", "default", map="rooms-16x16"), None),  # 256 cells x 4
         (preset("dqn", "default", map="paper-5x5"), None),  # 64 x 64
         (preset("dqn", "paper", map="paper-5x5", hidden=(64, 64)), None),
@@ -75,8 +76,9 @@ def test_programs_of_either_option_are_cached_apart(monkeypatch):
     [
         TINY_PAPER,
         preset("tabular", "paper", map="tutorial-4x4", total_steps=1001),
+        preset("double", "paper", map="paper-5x5", obs_mode="onehot", total_steps=1400, log_every=200),
     ],
-    ids=["paper-dqn", "tabular"],
+    ids=["paper-dqn", "tabular", "double-onehot"],
 )
 def test_the_elemental_emitters_change_no_result(monkeypatch, config):
     """The same run compiled both ways (ours: the elemental emitters, and LLVM's -O1 without a

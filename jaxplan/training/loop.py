@@ -90,13 +90,13 @@ def _small_network(config: Config) -> bool:
 
 def compiler_options(config: Config) -> dict | None:
     """``jax.jit``'s ``compiler_options`` for ``config``'s programs: for a network of small weight
-    matrices only (``networks.small_kernels``) XLA:CPU's elemental emitters, and LLVM's -O1 unless
-    it has a dueling head (faster compiles, the same outputs; measured in
+    matrices only (``networks.small_kernels``) XLA:CPU's elemental emitters, and LLVM's -O1 on a
+    fixed map without a dueling head (faster compiles, the same outputs; measured in
     ``programs.ELEMENTAL_EMITTERS`` and ``programs.QUICK_LLVM``), else ``None`` (XLA's defaults).
     Pass them to your own ``jax.jit`` of ``make_train(config)`` to compile it as the driver does."""
     if not _small_network(config):
         return None
-    quick = {} if config.dueling else programs.QUICK_LLVM
+    quick = {} if config.dueling or config.random_maps else programs.QUICK_LLVM
     return programs.cpu_options(programs.ELEMENTAL_EMITTERS | quick)
 
 
@@ -405,16 +405,15 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         best=Best(params, jnp.float32(-jnp.inf), jnp.zeros((), jnp.int32)) if config.keep_best else None,
     )
     # Under vmap, what the scans make per seed anyway, per seed from the start (one batching pass
-    # per scan: ``jaxplan.carry``). The counters, the settings and the map stay as they come, and
-    # so does the optimizer's step count (a per-seed count changed Adam's bias correction in the
-    # last bit: XLA:CPU computes a vector's power another way than a scalar's).
+    # per scan: ``jaxplan.carry``). What every seed shares stays shared, so the program is the
+    # same: the step counters, the settings, the map, the buffer's write slot and fill, and the
+    # optimizer's step count (made per seed it changed Adam's bias correction in the last bit, and
+    # per-seed buffer slots added per-seed dynamic slices).
     like = jax.random.key_data(key_run)
-    per_seed = (
-        *("params", "target_params", "buffer", "env_state", "obs"),
-        *("ep_return", "ep_length", "q_running", "v_running", "best"),
-    )
+    per_seed = ("params", "target_params", "env_state", "obs", "ep_return", "ep_length", "q_running", "v_running")
     state = state.replace(
-        **{f: batched_like(getattr(state, f), like) for f in per_seed},
+        **{f: batched_like(getattr(state, f), like) for f in (*per_seed, "best")},
+        buffer=state.buffer.replace(data=batched_like(state.buffer.data, like)),
         opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
     key, key_act = jax.random.split(state.key)

@@ -31,8 +31,9 @@ CACHE_SIZE = 32  # programs kept; the least recently used beyond this are droppe
 # (a switch for a debugger and the bench), read when a program is made.
 ELEMENTAL_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 # LLVM's -O1 in place of XLA:CPU's default -O2 (``xla_backend_optimization_level``), added to the
-# elemental emitters for small networks without a dueling head (``loop.compiler_options``): a
-# faster compile for a somewhat slower run, with bitwise the same outputs. These programs train in
+# elemental emitters for small networks on a fixed map without a dueling head
+# (``loop.compiler_options``): a faster compile for a somewhat slower run, with bitwise the same
+# outputs (a random-map program rounded differently at -O1, so it keeps -O2). These programs train in
 # seconds, so the compile is most of what a user waits for. Measured 2026-12-18 on the 2-core AMD
 # EPYC (-O2 and -O1 compiled in one process, trace included, their runs alternated 3 times,
 # medians): ``paper`` DQN at 256 seeds compile 8.7 -> 6.8 s, run 6.20 -> 6.51 s (0.95x); the Q table
