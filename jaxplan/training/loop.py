@@ -413,7 +413,7 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
     per_seed = ("params", "target_params", "env_state", "obs", "ep_return", "ep_length", "q_running", "v_running")
     state = state.replace(
         **{f: batched_like(getattr(state, f), like) for f in (*per_seed, "best")},
-        buffer=state.buffer.replace(data=batched_like(state.buffer.data, like)),
+        buffer=Replay(data=batched_like(state.buffer.data, like), ptr=state.buffer.ptr, size=state.buffer.size),
         opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
     key, key_act = jax.random.split(state.key)
