@@ -5,8 +5,10 @@ batches the scan's body, and whenever a leaf that entered unbatched (a zero-init
 replay buffer, Adam's moments, a constant bias) comes out batched, it batches the whole body once
 more; a scan inside a scan's body repeats that for every pass of the outer one. ``batched_like``
 broadcasts such leaves on entry, which is what the rule ends up doing, so every scan is batched in
-one pass and the program is the same. Measured on the ``paper`` preset at 256 seeds (2-core EPYC,
-2026-12-18): the trainer's trace 2.2 -> 1.6 s (``experiments/bench.py``'s ``trace s`` column).
+one pass and the program is the same. Give it only those leaves: one that stays shared through the
+scan (a step counter, a buffer's write slot) would become per lane and change the program.
+Measured on the ``paper`` preset at 256 seeds (2-core EPYC, 2026-12-18): the trainer's trace
+2.2 -> 1.7 s, its optimized HLO the same instruction for instruction.
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ def _batched_like_vmap(axis_size: int, in_batched: list, x: chex.Array, like):
 
 def batched_like(tree, like):
     """``tree`` itself, but under ``vmap`` every leaf carries the vmapped axis wherever some leaf
-    of the pytree ``like`` carries it (an unbatched leaf is broadcast: one copy per vmapped lane). Outside
-    ``vmap``, or where ``like`` does not vary along it, the identity.
+    of the pytree ``like`` carries it (an unbatched leaf is broadcast: one copy per vmapped lane).
+    Outside ``vmap``, or where ``like`` does not vary along it, the identity.
 
     Give it a scan's initial carry and a value that varies per lane (a key's data, a Q table).
     """
