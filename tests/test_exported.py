@@ -193,6 +193,11 @@ SHARDED = """
 """
 
 
+def env_without_xla_cache() -> dict:
+    """``subprocess_env()`` without the shared test XLA cache: the child compiles afresh."""
+    return {k: v for k, v in subprocess_env().items() if not k.startswith("JAX_COMPILATION_CACHE")}
+
+
 WARM_XLA_CACHE = """
     import sys
     sys.path.insert(0, "tests")
@@ -210,7 +215,7 @@ def test_an_executable_from_the_xla_cache_is_not_stored_and_the_next_process_run
     cache = tmp_path / "cache"
     store = cache / runtime.EXPORTED_SUBDIR
     cmd = [sys.executable, "-c", textwrap.dedent(WARM_XLA_CACHE), str(cache)]
-    env = {k: v for k, v in subprocess_env().items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env = env_without_xla_cache()
 
     def run():
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, timeout=400)
@@ -228,8 +233,7 @@ def test_an_executable_from_the_xla_cache_is_not_stored_and_the_next_process_run
 
 def test_a_program_sharded_over_two_devices_is_stored_and_read_back(tmp_path):
     cmd = [sys.executable, "-c", textwrap.dedent(SHARDED), str(tmp_path / "exported")]
-    env = {k: v for k, v in subprocess_env().items() if not k.startswith("JAX_COMPILATION_CACHE")}  # compiled here
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env, timeout=400)
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env_without_xla_cache(), timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split()[-2:] == ["1", "True"]
 
