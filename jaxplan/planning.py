@@ -137,13 +137,13 @@ def rollout(
     start: chex.Array | None = None,
     max_steps: int | None = None,
     noise: Any = None,
-    policy: chex.Array | None = None,
+    table: chex.Array | None = None,
 ) -> Rollout:
     """Walk with ``act(pos (2,), u) -> action ()`` from ``start`` (default ``params.start``)
     until termination or ``max_steps`` moves (default H*W), with the env's one-step rule.
 
     ``noise`` (a pytree with leading axis ``max_steps``, e.g. keys) gives each step its ``u``;
-    without it ``u`` is None. ``policy``, the table ``act`` reads if any, only speeds up tracing
+    without it ``u`` is None. ``table``, the action table ``act`` reads if any, only speeds up tracing
     under ``vmap`` (``jaxplan.carry``). The one walk behind ``greedy_rollout``,
     ``random_rollout``, the evaluation and the rendered paths.
     """
@@ -167,7 +167,7 @@ def rollout(
         return carry, pos
 
     init = (start, jnp.array(False), jnp.array(False), jnp.array(False), jnp.array(0, jnp.int32), jnp.float32(0))
-    init = batched_like(init, (start, policy))  # the walk varies wherever its start or policy does
+    init = batched_like(init, (start, table))  # the walk varies wherever its start or table does
     (_, _, goal, hazard, length, ret), rest = jax.lax.scan(step, init, noise, length=max_steps)
     return Rollout(goal, hazard, length, jnp.concatenate([start[None], rest]), ret)
 
@@ -196,7 +196,7 @@ def greedy_rollout(
         def act(pos, _):
             return table[pos[0], pos[1]]
 
-    return rollout(act, params, start, max_steps, policy=table)
+    return rollout(act, params, start, max_steps, table=table)
 
 
 def random_rollout(
