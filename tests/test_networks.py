@@ -18,6 +18,7 @@ from jaxplan.agents.networks import (
     _flat_normal,
     _matmul,
     _small_matmul,
+    _small_matmul_bwd,
     _sum_last,
     make_network,
     neighbourhoods,
@@ -289,7 +290,15 @@ def test_matmul_unrolls_up_to_unroll_max_terms():
 # (dW summed, not unrolled); a kernel with more inputs than UNROLL_MAX (a matmul forward).
 @pytest.mark.parametrize(
     "lead, rows, n_in, n_out",
-    [((), 1, 2, 10), ((7,), 2, 10, 4), ((3, 5), 2, 10, 4), ((), UNROLL_MAX + 8, 10, 4), ((2,), 40, 64, 4)],
+    [
+        ((), 1, 2, 10),
+        ((7,), 2, 10, 4),
+        ((3, 5), 2, 10, 4),
+        ((), UNROLL_MAX + 8, 10, 4),
+        ((2,), 40, 64, 4),
+        ((2,), 40, 64, 1),  # one output column over a long batch: dW is a dot
+        ((), UNROLL_MAX, 64, 1),  # ... unrolled up to UNROLL_MAX rows
+    ],
 )
 def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead, rows, n_in, n_out):
     kx, kw, kg = jax.random.split(KEY, 3)
@@ -303,6 +312,24 @@ def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead, rows, n_in,
 
     for a, b in zip(via(_small_matmul), via(jnp.matmul), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def _weight_gradient_ops(rows: int, n_out: int) -> tuple[int, int]:
+    """(dots, reduces) in the jaxpr of ``_small_matmul``'s weight gradient for a batch of ``rows``
+    (64 inputs: its ``dx`` is a dot only for more than UNROLL_MAX outputs)."""
+    x, w, g = jnp.ones((rows, 64)), jnp.ones((64, n_out)), jnp.ones((rows, n_out))
+    jaxpr = jax.make_jaxpr(lambda cotangent: _small_matmul_bwd((x, w), cotangent)[1])(g)
+    names = [e.primitive.name for e in jaxpr.jaxpr.eqns]
+    return names.count("dot_general"), names.count("reduce_sum")
+
+
+def test_one_output_column_takes_a_dot_for_its_weight_gradient_over_a_long_batch():
+    # A dueling head's value layer (64 -> 1) on the default preset's batch of 64: dW = x.T @ g as
+    # one dot (the summed product ran as a slow (N, I, 1) reduce); wider heads keep the sum and
+    # short batches the unrolled adds.
+    assert _weight_gradient_ops(64, 1) == (1, 0)
+    assert _weight_gradient_ops(64, 4) == (0, 1)
+    assert _weight_gradient_ops(UNROLL_MAX, 1) == (0, 0)
 
 
 def test_paper_network_update_has_no_dot():

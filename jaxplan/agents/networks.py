@@ -34,7 +34,14 @@ PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
 # ``dx``) or a broadcast product summed over the batch (``dW``). Measured at 256 seeds on the
 # ``paper`` preset (2 -> 10 -> 4, batch 32: everything unrolled), the whole trainer runs
 # 1.4-1.7x faster than with matmuls and a summed ``dW``; the ``default`` preset (whose only
-# small kernel is its 64 x 4 head) runs as before.
+# small kernel is its 64 x 4 head) runs as before. A kernel of one output column (a dueling
+# head's value layer) over more than UNROLL_MAX rows takes a dot for ``dW`` instead: the summed
+# product is an (N, I, 1) reduce that XLA:CPU hands to YNNPACK with an inner dimension of 1. In
+# the ``default`` Double + Dueling trainer (batch 64) that reduce took 13.7% of the run (XLA
+# profile, 32 seeds); with the dot the trainer ran 1.19x as fast at 32 seeds and 1.13x at 64
+# (2026-12-18, both programs in one process, 3 runs alternated, medians), with bitwise the same
+# outputs (``tests/test_pinned.py``'s default-preset cases). For the 64 x 4 head a dot ran no
+# faster and rounded differently, so it keeps the sum.
 SMALL_KERNEL_ENTRIES = 256
 UNROLL_MAX = 32
 
@@ -65,6 +72,8 @@ def _small_matmul_bwd(res, g):
     x_rows, g_rows = x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1])  # (N, I), (N, O)
     if x_rows.shape[0] <= UNROLL_MAX:
         d_kernel = _matmul(x_rows.T, g_rows)
+    elif g_rows.shape[-1] == 1:  # one output column: a dot (see UNROLL_MAX)
+        d_kernel = jax.lax.dot_general(x_rows, g_rows, (((0,), (0,)), ((), ())))  # (I, 1)
     else:
         d_kernel = jnp.sum(x_rows[:, :, None] * g_rows[:, None, :], axis=0)  # (I, O)
     return _matmul(g, kernel.T), d_kernel
