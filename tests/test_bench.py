@@ -206,3 +206,12 @@ def test_the_generalize_workloads_are_make_generalizes_default_cell():
     assert {w[1] for w in WORKLOADS if w[2] == GENERALIZE} == {"train"}
     kinds = {w[1] for w in WORKLOADS if w[2] == VIN}
     assert kinds == {"train", "reference"}  # the fused Bellman steps, and the plain ones they replace
+
+
+def test_the_improved_workload_is_the_default_preset_of_the_default_algorithm():
+    from jaxplan.config import preset
+    from jaxplan.experiments.bench import IMPROVED, bench_config
+
+    got = bench_config(IMPROVED, "paper-5x5", total_steps=5000)
+    assert got == preset(name="default", map="paper-5x5", total_steps=5000)  # preset()'s default algorithm
+    assert got.double and got.dueling and got.hidden == (64, 64)

@@ -49,6 +49,7 @@ THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
 H64 = "paper-h64"  # the paper preset with the default preset's 64x64 hidden layers
 DUELING = "paper-dueling"  # the paper preset's Dueling DQN (the comparison's improved head)
+IMPROVED = "default-improved"  # the default preset's Double + Dueling DQN (the CLI's default algorithm)
 GENERALIZE = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (max-propagation network)
 VIN = "generalize-vin"  # the same cell with the value iteration network (``--network vin``)
 WORKLOADS = (
@@ -73,6 +74,7 @@ WORKLOADS = (
     *[(f"paper-5x5/paper/256/{impl}", "train", "paper", "paper-5x5", 256, 1, impl) for impl in ("rbg", "unsafe_rbg")],
     *[(f"paper-5x5/default/{n}", "train", "default", "paper-5x5", n, 1) for n in (1, 64)],
     ("paper-5x5/default/64/auto", "train", "default", "paper-5x5", 64, AUTO),
+    (f"paper-5x5/{IMPROVED}/64", "train", IMPROVED, "paper-5x5", 64, 1),
     *[(f"rooms-16x16/default/{n}", "train", "default", "rooms-16x16", n, 1) for n in (1, 64)],
     (f"paper-5x5/{DUELING}/256", "train", DUELING, "paper-5x5", 256, 1),
     (f"paper-5x5/{DUELING}/256/plain-dueling", "plain-dueling", DUELING, "paper-5x5", 256, 1),
@@ -146,6 +148,8 @@ def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
         return preset("dqn", "paper", map=map_name, hidden=(64, 64), **overrides)
     if preset_name == DUELING:
         return preset("dueling", "paper", map=map_name, **overrides)
+    if preset_name == IMPROVED:
+        return preset("double_dueling", "default", map=map_name, **overrides)
     if preset_name in (GENERALIZE, VIN):
         settings = Settings(network="vin") if preset_name == VIN else Settings()
         return dataclasses.replace(training_config("dqn", random_map_shape(map_name), settings), **overrides)

@@ -81,7 +81,11 @@ LOG_EVERY = 200  # env steps per metrics row (all configs; see build_configs)
 QUICK_LOG_EVERY = 200  # env steps per metrics row in --quick
 QUICK_ROWS = 3
 COMPILE_COST_S = 5.0  # Unit.cost: one trainer compile while the other device trains
-DUELING_COST = 1.3  # Unit.cost: a dueling network's update time over a plain one's (measured)
+# Unit.cost: a dueling unit's time over a plain one's. Measured 1.3x for the default preset's
+# update; since its value layer's weight gradient became a dot (``networks._small_matmul_bwd``,
+# 2026-12-18) the updates take about as long (48 s against 47 s per 32-seed run), but the dueling
+# programs still compile 1.3-1.5x longer, and at 1.3 the two devices finished 5 s apart.
+DUELING_COST = 1.3
 SCHEMA = "jaxplan.compare/1"
 
 # --------------------------------------------------------------------------- command line
