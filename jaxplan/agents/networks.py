@@ -37,8 +37,8 @@ PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
 # small kernel is its 64 x 4 head) runs as before. A kernel of one output column (a dueling
 # head's value layer) over more than UNROLL_MAX rows takes a dot for ``dW`` instead: the summed
 # product is an (N, I, 1) reduce that XLA:CPU hands to YNNPACK with an inner dimension of 1. In
-# the ``default`` Double + Dueling trainer (batch 64) that reduce took 13.7% of the run (XLA
-# profile, 32 seeds); with the dot the trainer ran 1.19x as fast at 32 seeds and 1.13x at 64
+# the ``default`` Double + Dueling trainer (batch 64) that reduce took 13.7% of the two XLA threads'
+# time (XLA profile, 32 seeds); with the dot the trainer ran 1.19x as fast at 32 seeds and 1.13x at 64
 # (2026-12-18, both programs in one process, 3 runs alternated, medians), with bitwise the same
 # outputs (``tests/test_pinned.py``'s default-preset cases). For the 64 x 4 head a dot ran no
 # faster and rounded differently, so it keeps the sum.
