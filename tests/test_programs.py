@@ -84,7 +84,7 @@ def test_the_elemental_emitters_change_no_result(monkeypatch, config):
     """The same run compiled both ways (ours: the elemental emitters, and LLVM's -O1 without a
     dueling head): bitwise equal, except ``bias_mean`` (a mean over the map's cells, which the two
     code generators reduce in another order): equal to 1e-6."""
-    assert loop.compiler_options(config) in (ELEMENTAL, QUICK)
+    assert loop.compiler_options(config) == QUICK
     ours = jaxplan.train(config, seeds=3, devices=1)
     monkeypatch.setenv(programs.XLA_DEFAULTS_ENV, "1")
     xla = jaxplan.train(config, seeds=3, devices=1)

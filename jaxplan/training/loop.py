@@ -410,9 +410,19 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
     # optimizer's step count (made per seed it changed Adam's bias correction in the last bit, and
     # per-seed buffer slots added per-seed dynamic slices).
     like = jax.random.key_data(key_run)
-    per_seed = ("params", "target_params", "env_state", "obs", "ep_return", "ep_length", "q_running", "v_running")
+    per_seed = (
+        "params",
+        "target_params",
+        "env_state",
+        "obs",
+        "ep_return",
+        "ep_length",
+        "q_running",
+        "v_running",
+        "best",
+    )
     state = state.replace(
-        **{f: batched_like(getattr(state, f), like) for f in (*per_seed, "best")},
+        **{f: batched_like(getattr(state, f), like) for f in per_seed},
         buffer=Replay(data=batched_like(state.buffer.data, like), ptr=state.buffer.ptr, size=state.buffer.size),
         opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
