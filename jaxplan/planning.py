@@ -27,10 +27,13 @@ __all__ = [
     "Path",
     "Rollout",
     "ValueIteration",
+    "Walks",
     "bfs_distances",
     "evaluate_policy",
     "greedy_rollout",
+    "greedy_walks",
     "nonterminal_mask",
+    "optimal_walks",
     "random_rollout",
     "rollout",
     "shortest_path",
@@ -231,50 +234,77 @@ def scored_cells(params: EnvParams, dist: chex.Array) -> chex.Array:
     return nonterminal_mask(params) & (dist > 0)
 
 
-def evaluate_policy(policy, params: EnvParams) -> Evaluation:
-    """Greedy rollouts of ``policy`` (as in ``greedy_rollout``) from the start and all free cells."""
-    h, w = params.cells.shape
-    dist = bfs_distances(params)
-    start_walk = greedy_rollout(policy, params)
-    bfs_len = dist[params.start[0], params.start[1]]
-    rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
-    starts = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
-    walks = jax.vmap(lambda s: greedy_rollout(policy, params, s))(starts)
-    eligible = scored_cells(params, dist).ravel()
+def evaluate_policy(policy, params: EnvParams, dist: chex.Array | None = None) -> Evaluation:
+    """The greedy walks of ``policy`` (a Q table (H, W, 4), ties to the lowest action, or an
+    action table (H, W) int) from the start and from every free cell, as ``greedy_rollout``
+    walks them; ``dist`` is ``bfs_distances(params)`` if given. Every walk comes from one
+    ``greedy_walks`` (pointer doubling), not H*W rollouts: the same values."""
+    dist = bfs_distances(params) if dist is None else dist
+    walks = greedy_walks(policy, params)
+    start = params.start
+    bfs_len = dist[start[0], start[1]]
+    success, hazard, length = (x[start[0], start[1]] for x in walks)
+    eligible = scored_cells(params, dist)
     n = jnp.maximum(eligible.sum(), 1)
-    optimal_each = walks.reached_goal & (walks.length == dist.ravel())
+    optimal_each = walks.reached_goal & (walks.length == dist)
     return Evaluation(
-        success=start_walk.reached_goal,
-        hit_hazard=start_walk.hit_hazard,
-        length=start_walk.length,
-        optimal=start_walk.reached_goal & (start_walk.length == bfs_len),
-        length_ratio=jnp.where(start_walk.reached_goal, start_walk.length / jnp.maximum(bfs_len, 1), jnp.inf),
+        success=success,
+        hit_hazard=hazard,
+        length=length,
+        optimal=success & (length == bfs_len),
+        length_ratio=jnp.where(success, length / jnp.maximum(bfs_len, 1), jnp.inf),
         success_all=(walks.reached_goal & eligible).sum() / n,
         optimal_all=(optimal_each & eligible).sum() / n,
         hazard_all=(walks.hit_hazard & eligible).sum() / n,
     )
 
 
-def optimal_walks(policy: chex.Array, params: EnvParams, dist: chex.Array | None = None) -> chex.Array:
-    """(H, W) bool: the greedy walk of ``policy`` (a Q table (H, W, 4), ties to the lowest action,
-    or an action table (H, W) int) from each cell reaches the goal in its BFS number of moves
-    (``dist``, default ``bfs_distances(params)``); False where ``dist`` <= 0.
+class Walks(NamedTuple):
+    """Where the greedy walk from every cell ends: each field (H, W)."""
 
-    The per-cell test of ``evaluate_policy`` without its H*W rollouts: a walk is that short iff
-    every move lowers the BFS distance by one, so each cell points to the cell its move enters
-    when the move does (the goal to itself, every other cell to a sink) and ceil(log2(H*W))
-    pointer doublings follow every walk to its end.
+    reached_goal: chex.Array  # bool
+    hit_hazard: chex.Array  # bool
+    length: chex.Array  # int32, moves until termination (H*W if the walk never ends)
+
+
+def greedy_walks(policy: chex.Array, params: EnvParams) -> Walks:
+    """The greedy walk of ``policy`` (a Q table (H, W, 4), ties to the lowest action, or an action
+    table (H, W) int) from every cell at once: ``greedy_rollout``'s ``reached_goal``,
+    ``hit_hazard`` and ``length`` with its default ``max_steps`` of H*W, per start cell.
+
+    Each cell points to the cell its move enters (a goal or hazard cell, where walks end, to
+    itself) and counts one move (none at an end); ceil(log2(H*W)) pointer doublings follow every
+    walk for at least H*W moves. A walk that ends does so within H*W - 1 moves (a deterministic
+    walk that has not ended by then loops forever), so its count is exact, and a walk that never
+    ends is capped at H*W, as the rollout reports it.
     """
     h, w = params.cells.shape
     n = h * w
-    dist = bfs_distances(params) if dist is None else dist
     table = jnp.argmax(policy, axis=-1) if policy.ndim == 3 else policy
     entered = jnp.take_along_axis(transition_table(params).pos, table[..., None, None], axis=2)[..., 0, :]
-    d = dist.ravel()
-    nxt = (entered[..., 0] * w + entered[..., 1]).ravel()  # (H*W,) flat index of the cell entered
-    goal = params.goal[0] * w + params.goal[1]
-    pointer = jnp.where((d > 0) & (d[nxt] == d - 1), nxt, n)  # n: the sink
-    pointer = jnp.append(jnp.where(jnp.arange(n) == goal, goal, pointer), n)  # (H*W + 1,)
-    for _ in range(max(1, (n - 1).bit_length())):  # 2**k >= H*W - 1 >= every BFS distance
+    first = (entered[..., 0] * w + entered[..., 1]).ravel()  # (H*W,) flat index of the cell entered
+    cells = params.cells.ravel()
+    end = (cells == C.GOAL) | (cells == C.HAZARD)
+    pointer = jnp.where(end, jnp.arange(n), first)
+    moves = (~end).astype(jnp.int32)
+    for _ in range(max(1, (n - 1).bit_length())):  # 2**k >= H*W
+        moves = moves + moves[pointer]
         pointer = pointer[pointer]
-    return (pointer[:n] == goal).reshape(h, w) & (dist > 0)
+    # A walk that starts on a goal or hazard cell makes its first move from there, as a rollout does.
+    last = cells[jnp.where(end, pointer[first], pointer)]
+    moves = jnp.where(end, 1 + moves[first], moves)
+    shape = (h, w)
+    return Walks(
+        reached_goal=(last == C.GOAL).reshape(shape),
+        hit_hazard=(last == C.HAZARD).reshape(shape),
+        length=jnp.minimum(moves, n).reshape(shape),
+    )
+
+
+def optimal_walks(policy: chex.Array, params: EnvParams, dist: chex.Array | None = None) -> chex.Array:
+    """(H, W) bool: the greedy walk of ``policy`` (as in ``greedy_walks``) from each cell reaches
+    the goal in its BFS number of moves (``dist``, default ``bfs_distances(params)``); False where
+    ``dist`` <= 0. The per-cell test behind ``evaluate_policy``'s ``optimal_all``."""
+    dist = bfs_distances(params) if dist is None else dist
+    walks = greedy_walks(policy, params)
+    return walks.reached_goal & (walks.length == dist) & (dist > 0)

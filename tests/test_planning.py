@@ -260,6 +260,28 @@ def test_optimal_walks__agree_with_a_rollout_from_every_cell(layout, data):
     assert rate == pytest.approx(got[eligible].sum() / max(eligible.sum(), 1))
 
 
+greedy_walks = jax.jit(planning.greedy_walks)
+
+
+@settings(max_examples=60, deadline=None)
+@given(layout=layouts(), data=st.data())
+def test_greedy_walks__agree_with_a_rollout_from_every_cell(layout, data):
+    """Every cell's walk by pointer doubling ends where, and after as many moves as, a greedy
+    rollout from that cell does: walls, hazards and the goal as starts included, loops capped
+    at H*W moves."""
+    cells, start, goal = layout
+    params = make_env_params(cells, start, goal)
+    h, w = cells.shape
+    moves = data.draw(st.lists(st.integers(0, 3), min_size=h * w, max_size=h * w))
+    table = jnp.asarray(np.reshape(moves, (h, w)), jnp.int32)
+    got = greedy_walks(table, params)
+    for r in range(h):
+        for c in range(w):
+            walk = rollout(table, params, jnp.array([r, c], jnp.int32))
+            want = (bool(walk.reached_goal), bool(walk.hit_hazard), int(walk.length))
+            assert (bool(got.reached_goal[r, c]), bool(got.hit_hazard[r, c]), int(got.length[r, c])) == want, (r, c)
+
+
 def test_optimal_walks__by_hand_on_the_tutorial_map():
     params = make_params("tutorial-4x4")  # goal (2, 2), a hazard at (1, 2)
     q = value_iteration(params, 0.9).q

@@ -30,23 +30,24 @@ QFn = Callable[[object, EnvParams], chex.Array]
 
 def greedy_scores(q_fn: QFn, params, maps: EnvParams, v_star: chex.Array) -> Scores:
     """Bias against ``v_star`` (H, W), the greedy walk from the start and the rate of optimal
-    walks from every free cell (``planning.evaluate_policy``'s ``optimal_all``), on one map."""
+    walks from every free cell (``planning.evaluate_policy``'s ``optimal_all``), on one map, from
+    one ``planning.greedy_walks``."""
     q_all = q_fn(params, maps)
     free = planning.nonterminal_mask(maps)
     gap = jnp.max(q_all, axis=-1) - v_star
     start = maps.start
-    walk = planning.greedy_rollout(q_all, maps)
+    walks = planning.greedy_walks(q_all, maps)  # every cell's walk at once
     dist = planning.bfs_distances(maps)
-    bfs_len = dist[start[0], start[1]]
+    success, length = walks.reached_goal[start[0], start[1]], walks.length[start[0], start[1]]
     eligible = planning.scored_cells(maps, dist)
-    walked = planning.optimal_walks(q_all, maps, dist) & eligible
+    walked = walks.reached_goal & (walks.length == dist) & eligible
     return Scores(
         bias_mean=jnp.sum(jnp.where(free, gap, 0.0)) / jnp.maximum(free.sum(), 1),
         bias_start=gap[start[0], start[1]],
         q_start=jnp.max(q_all[start[0], start[1]]),
-        success=walk.reached_goal,
-        optimal=walk.reached_goal & (walk.length == bfs_len),
-        length=walk.length,
+        success=success,
+        optimal=success & (length == dist[start[0], start[1]]),
+        length=length,
         optimal_all=walked.sum() / jnp.maximum(eligible.sum(), 1),
     )
 
