@@ -14,6 +14,7 @@ import pytest
 from jaxplan.experiments import compare as compare_module
 from jaxplan.report import compare as report
 from jaxplan.training.files import atomic_folder
+from jaxplan.training.outcome import SolvedStop
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "compare.py"
@@ -30,11 +31,11 @@ def _run(*args, timeout=600):
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory, request):
-    """One --quick run shared by the end-to-end checks (its compiles cached under .pytest_cache)."""
+def quick(tmp_path_factory):
+    """One --quick run shared by the end-to-end checks, in a fresh process with no cache (its
+    compile accounting is exact)."""
     out = tmp_path_factory.mktemp("compare") / "out"
-    cache = request.config.cache.mkdir("jaxplan-xla")
-    proc = _run("--quick", "--out", str(out), "--cache-dir", str(cache))
+    proc = _run("--quick", "--out", str(out), "--no-cache")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out, proc
 
@@ -104,6 +105,14 @@ def test_quick_results_json_has_the_promised_content(quick):
         assert calls[(p, "double_dueling")]["program"] == calls[(p, "dueling")]["program"]
         assert calls[(p, "double")]["trainer_compiles"] == 0
         assert calls[(p, "double_dueling")]["trainer_compiles"] == 0
+    # The default preset's DQN runs stop once solved (rows one compiled row at a time: three
+    # programs), the rest train their budget (here 3 rows: no run is solved that soon).
+    assert s["stop"] == {"presets": ["default"], "rows": compare_module.STOP_ROWS, "every_cell": True}
+    stopping = {c["program"] for c in t["calls"] if c["preset"] == "default" and c["algorithm"] != "tabular"}
+    assert len(stopping) == 2 and t["trainer_programs"] == len({c["program"] for c in t["calls"]}) + 2 * len(stopping)
+    for p in PRESETS:
+        for a in ALGORITHMS:
+            assert doc["presets"][p]["algorithms"][a]["steps_run"] == calls[(p, a)]["total_steps"]
     for p in PRESETS:
         block = doc["presets"][p]
         assert block["oracle"]["v_star_start"] == pytest.approx(0.9**5, rel=1e-5)
@@ -209,6 +218,12 @@ def test_quick_summary_prints_what_results_json_holds(quick):
                     assert _close(printed, want[field][k]), (p, want["key"], field, k, printed)
     for name in doc["figures"]:
         assert f"({name})" in summary
+    # The stop rule and the steps actually run, for the preset it applies to.
+    stopped = summary.split("## `default` preset: per algorithm")[1].split("###")[0]
+    assert f"optimal from the start for {compare_module.STOP_ROWS} metrics rows running" in stopped
+    steps = doc["presets"]["default"]["algorithms"]["dqn"]["steps_run"]
+    assert f"env steps run: dqn {steps}" in stopped
+    assert "stopped once solved" not in summary.split("## `paper` preset: per algorithm")[1].split("###")[0]
 
 
 def _fill(out, name, fail=False):
@@ -307,6 +322,15 @@ def test_build_configs_defaults_and_program_sharing():
     assert firsts == {"default/dqn+default/double", "default/dueling+default/double_dueling"}
     assert sorted(u.label for lane in lanes for u in lane) == sorted(u.label for u in units)
     assert [len(lane) for lane in compare.assign(units, 1)] == [6]
+
+
+def test_the_stop_rule_ends_the_default_presets_dqn_runs_once_solved():
+    rule = compare_module.stop_rule("default", "dqn", full_budget=False)
+    assert rule == SolvedStop(compare_module.STOP_ROWS, every_cell=True)
+    assert compare_module.stop_rule("default", "dqn", full_budget=True) is None
+    assert compare_module.stop_rule("default", "tabular", full_budget=False) is None
+    assert compare_module.stop_rule("paper", "double_dueling", full_budget=False) is None
+    assert compare_module.build_parser().parse_args(["--full-budget"]).full_budget
 
 
 def test_fmt_prints_numbers_the_tests_can_read_back():

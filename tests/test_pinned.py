@@ -303,35 +303,28 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
 
 
 # The paper preset's part of results.json, with the config fields added since (exploring_starts,
-# False there; keep_best and lr_decay_to, see the test) dropped: pinned at a594b12 (its whole
-# results.json gave 69a9dc70fb61324c5f432a5d).
+# False there; keep_best and lr_decay_to, see ``_compare_quick``) dropped: pinned at a594b12 (its
+# whole results.json gave 69a9dc70fb61324c5f432a5d); ``$JAXPLAN_PLAIN_DUELING`` reproduces it.
 PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
-# Both re-pinned (on epyc-avx2; None: not on the other kind) when the dueling head's mean became
-# adds (``networks._dueling_combine``, float rounding); ``$JAXPLAN_PLAIN_DUELING`` gives the
-# digests above bitwise.
+# Re-pinned (on epyc-avx2; None: not on the other kind) when the dueling head's mean became adds
+# (``networks._dueling_combine``, float rounding). The whole was re-pinned before that when the
+# default preset gained exploring starts and its map budget, and when keep_best's row score gained
+# the rate of optimal walks from every free cell. (The whole under the plain-dueling switch,
+# 225de59b65db516a2f1d4556, is no longer run: its default-preset part is the dueling trainer the
+# train-level plain-dueling pin covers.)
 PINNED_COMPARE_PAPER_ADDS = "b469f42ad42d499a24a7ed4e" if CPU_KIND == "epyc-avx2" else None
 PINNED_COMPARE_ADDS = "930989d4eb360d353e4c1072" if CPU_KIND == "epyc-avx2" else None
-# The whole: re-pinned when the default preset gained exploring starts and its map budget, and
-# again (on epyc-avx2 only; None: not re-pinned on the other kind, whose paper part still is) when
-# keep_best's row score gained the rate of optimal walks from every free cell: only the default
-# preset's kept policies' success_all and optimal_all moved (quick: 0.26-0.37 -> 0.33-0.39).
-PINNED_COMPARE = "225de59b65db516a2f1d4556" if CPU_KIND == "epyc-avx2" else None
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("head", ["adds", "plain-dueling"])
-def test_compare_quick_reproduces_the_pinned_numbers(tmp_path, monkeypatch, head):
-    from jaxplan.agents.networks import PLAIN_DUELING_ENV
-
-    pinned_paper, pinned_whole = PINNED_COMPARE_PAPER_ADDS, PINNED_COMPARE_ADDS
-    if head == "plain-dueling":
-        monkeypatch.setenv(PLAIN_DUELING_ENV, "1")  # reaches the comparison's process
-        pinned_paper, pinned_whole = PINNED_COMPARE_PAPER, PINNED_COMPARE
-    if pinned_paper is None:
-        pytest.skip("not re-pinned on this CPU kind since the dueling head became adds")
+def _compare_quick(tmp_path, *args: str) -> dict:
+    """``compare.py --quick --full-budget`` in a fresh process (every run trains its budget, in
+    one program, as when the digests were pinned): its results.json presets, with the config
+    fields and keys added since dropped (keep_best, on in the default preset's DQNs; lr_decay_to,
+    1; the env steps each run trained, its whole budget here)."""
     out = tmp_path / "compare"
     proc = subprocess.run(
-        [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--no-cache", "--out", str(out)],
+        [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget", "--no-cache"]
+        + ["--out", str(out), *args],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -339,15 +332,37 @@ def test_compare_quick_reproduces_the_pinned_numbers(tmp_path, monkeypatch, head
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads((out / "results.json").read_text())
-    for name, preset_doc in doc["presets"].items():  # config fields added since: keep_best (on in the
-        for alg, config in preset_doc["configs"].items():  # default preset's DQNs) and lr_decay_to (1)
+    for name, preset_doc in doc["presets"].items():
+        for alg, config in preset_doc["configs"].items():
             assert config.pop("keep_best") is (name == "default" and alg != "tabular"), (name, alg)
             assert config.pop("lr_decay_to") == 1.0
-    whole = json.dumps(doc["presets"], sort_keys=True)
-    paper = doc["presets"]["paper"]
+            assert preset_doc["algorithms"][alg].pop("steps_run") == config["total_steps"]
+    return doc["presets"]
+
+
+def _paper_digest(presets: dict) -> str:
+    paper = presets["paper"]
     for config in paper["configs"].values():
         assert config.pop("exploring_starts") is False
-    text = json.dumps(paper, sort_keys=True)
-    assert hashlib.sha256(text.encode()).hexdigest()[:24] == pinned_paper, "the paper preset's results changed"
-    if pinned_whole is not None:
-        assert hashlib.sha256(whole.encode()).hexdigest()[:24] == pinned_whole
+    return hashlib.sha256(json.dumps(paper, sort_keys=True).encode()).hexdigest()[:24]
+
+
+@pytest.mark.slow
+def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
+    if PINNED_COMPARE_PAPER_ADDS is None:
+        pytest.skip("not re-pinned on this CPU kind since the dueling head became adds")
+    presets = _compare_quick(tmp_path)
+    whole = json.dumps(presets, sort_keys=True)
+    assert _paper_digest(presets) == PINNED_COMPARE_PAPER_ADDS, "the paper preset's results changed"
+    assert hashlib.sha256(whole.encode()).hexdigest()[:24] == PINNED_COMPARE_ADDS
+
+
+@pytest.mark.slow
+def test_compare_quick_with_the_plain_dueling_switch_reproduces_the_paper_presets_old_numbers(tmp_path, monkeypatch):
+    """The paper preset's part as pinned at a594b12, before the dueling head became adds; the
+    default preset's dueling trainers under the switch are pinned by
+    ``test_the_plain_dueling_switch_reproduces_the_old_program_bitwise``."""
+    from jaxplan.agents.networks import PLAIN_DUELING_ENV
+
+    monkeypatch.setenv(PLAIN_DUELING_ENV, "1")  # reaches the comparison's process
+    assert _paper_digest(_compare_quick(tmp_path, "--preset", "paper")) == PINNED_COMPARE_PAPER

@@ -69,7 +69,7 @@ from jaxplan.report.compare import (
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
-from jaxplan.training.outcome import divergence_report
+from jaxplan.training.outcome import SolvedStop, divergence_report
 from jaxplan.training.programs import compile_events
 from jaxplan.training.runtime import setup_jax
 
@@ -80,6 +80,13 @@ QUICK_SEEDS = 4
 LOG_EVERY = 200  # env steps per metrics row (all configs; see build_configs)
 QUICK_LOG_EVERY = 200  # env steps per metrics row in --quick
 QUICK_ROWS = 3
+# The ``default`` preset's runs end once solved: every seed's greedy walk BFS-optimal from the
+# start for STOP_ROWS metrics rows running (200 env steps each) and the policy handed over
+# optimal from every free cell (``outcome.SolvedStop``; ``--full-budget`` runs the whole budget).
+# Its curves are flat by then; the rows are long enough to hold the peak of the bias, which
+# comes a few rows after the first optimal path (docs/results/2026-12-22-quick-to-trust.md).
+STOP_ROWS = 10
+STOP_PRESETS = ("default",)  # its DQN variants; the Q table keeps its budget (it trains in about a second)
 COMPILE_COST_S = 5.0  # Unit.cost: one trainer compile while the other device trains
 # Unit.cost: a dueling unit's time over a plain one's. Measured 1.3x for the default preset's
 # update; since its value layer's weight gradient became a dot (``networks._small_matmul_bwd``,
@@ -127,6 +134,11 @@ def build_parser() -> Parser:
         " each config's train_freq (4 default, 5 paper, 1 tabular)",
     )
     p.add_argument("--seed", type=int_at_least(0), default=0, help="base random seed (default 0)")
+    p.add_argument(
+        "--full-budget",
+        action="store_true",
+        help=f"run the default preset to its whole budget instead of stopping once solved ({STOP_ROWS} optimal rows)",
+    )
     add_jax_flags(p)
     return p
 
@@ -252,9 +264,20 @@ def make_units(configs) -> list[Unit]:
 # --------------------------------------------------------------------------- compile accounting
 
 
+TRAINER_FUNCTIONS = ("train_one", "init", "run_rows", "evaluate")  # the driver's programs of a training call
+
+
 def _is_trainer(fun: str) -> bool:
-    """Whether a compiled function is a trainer program (the driver's ``train_one`` or ``run``)."""
-    return fun.split("(")[-1].rstrip(")") in ("train", "train_one")
+    """Whether a compiled function is a trainer program: the driver's whole run (``train_one``),
+    or the ``init``, ``run_rows`` and ``evaluate`` of a run that stops once solved."""
+    return fun.split("(")[-1].rstrip(")") in TRAINER_FUNCTIONS
+
+
+def unit_programs(unit: Unit, full_budget: bool) -> int:
+    """The trainer programs a unit compiles: one for a whole run, three (init, one row, the
+    evaluation) for runs that stop once solved."""
+    name, alg, _ = unit.items[0]
+    return 1 if stop_rule(name, alg, full_budget) is None else 3
 
 
 def _cpu_s() -> float:
@@ -284,9 +307,20 @@ def run_loggers(logdir: str | None, *names: str) -> list:
     return [TensorBoardLogger(folder), CSVLogger(folder / "metrics.csv")]
 
 
-def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir=None) -> tuple[dict, list[dict]]:
+def stop_rule(preset_name: str, algorithm: str, full_budget: bool) -> SolvedStop | None:
+    """The stop rule of a run: ``STOP_ROWS`` solved rows and every cell for the DQN variants of
+    the ``STOP_PRESETS``, none for the others or with ``full_budget``."""
+    if full_budget or preset_name not in STOP_PRESETS or algorithm == "tabular":
+        return None
+    return SolvedStop(STOP_ROWS, every_cell=True)
+
+
+def run_all(
+    units: list[Unit], seeds: int, seed: int, devices: list, log, logdir=None, full_budget: bool = False
+) -> tuple[dict, list[dict], list[dict]]:
     """Train every unit through the driver, one thread per device, each with its share from
-    ``assign`` (a config's seeds stay on one device, in one vmap)."""
+    ``assign`` (a config's seeds stay on one device, in one vmap); runs of the ``STOP_PRESETS``
+    end once solved unless ``full_budget`` (``stop_rule``)."""
     lanes = assign(units, len(devices))
     for device, share in zip(devices, lanes, strict=True):
         log(f"{device}: " + ", ".join(u.label for u in share))
@@ -304,7 +338,14 @@ def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir
                 try:
                     with compile_events() as ev:
                         t0 = time.perf_counter()
-                        res = train(cfg, seeds, seed, devices=[device], loggers=run_loggers(logdir, name, alg))
+                        res = train(
+                            cfg,
+                            seeds,
+                            seed,
+                            devices=[device],
+                            loggers=run_loggers(logdir, name, alg),
+                            stop=stop_rule(name, alg, full_budget),
+                        )
                         t1 = time.perf_counter()
                         host = _host(res)
                         t2 = time.perf_counter()
@@ -321,6 +362,7 @@ def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir
                     "device": str(device),
                     "seeds": seeds,
                     "total_steps": cfg.total_steps,
+                    "steps_run": int(host["metrics"]["env_steps"][0, -1]),
                     "compile_and_dispatch_s": round(t1 - t0, 3),
                     "run_s": round(t2 - t1, 3),
                     "wall_s": round(t2 - t0, 3),
@@ -332,7 +374,7 @@ def run_all(units: list[Unit], seeds: int, seed: int, devices: list, log, logdir
                 calls.append(rec)
                 events.extend(ev)
                 log(
-                    f"{call:22s} {seeds} seeds x {cfg.total_steps} steps on {device}: compile+dispatch"
+                    f"{call:22s} {seeds} seeds x {rec['steps_run']} steps on {device}: compile+dispatch"
                     f" {rec['compile_and_dispatch_s']:.1f} s ({rec['trainer_compiles']} trainer compile,"
                     f" {rec['cache_hits']} cache hit), run {rec['run_s']:.1f} s"
                 )
@@ -420,7 +462,7 @@ def _main(args, argv) -> int:
         f" {', '.join(map(str, devices))}"
     )
     t_train, c_train = time.perf_counter(), _cpu_s()
-    results, calls, events = run_all(units, seeds, args.seed, devices, log, args.logdir)
+    results, calls, events = run_all(units, seeds, args.seed, devices, log, args.logdir, args.full_budget)
     train_wall, train_cpu = time.perf_counter() - t_train, _cpu_s() - c_train
     t_post = time.perf_counter()
 
@@ -440,6 +482,9 @@ def _main(args, argv) -> int:
             "workers": args.workers,
             "log_every": sorted({c.log_every for by in configs.values() for c in by.values()})[0],
             "persistent_cache": not args.no_cache,
+            "stop": None
+            if args.full_budget
+            else {"presets": [p for p in STOP_PRESETS if p in configs], "rows": STOP_ROWS, "every_cell": True},
             "n_boot": N_BOOT,
             "level": 0.95,
             "notes": notes,
@@ -463,6 +508,7 @@ def _main(args, argv) -> int:
             "algorithms": {
                 alg: {
                     "seeds": seeds,
+                    "steps_run": int(results[(name, alg)]["metrics"]["env_steps"][0, -1]),
                     "final": final[alg],
                     "per_seed": per_seed(results[(name, alg)]),
                     "curves": curves(results[(name, alg)], args.seed, f"{name}/{alg}"),
@@ -482,7 +528,7 @@ def _main(args, argv) -> int:
             "cpu_s": round(_cpu_s(), 3),
             "train_cpu_s": round(train_cpu, 3),
             "post_s": round(time.perf_counter() - t_post, 3),
-            "trainer_programs": len(units),
+            "trainer_programs": sum(unit_programs(u, args.full_budget) for u in units),
             "trainer_compiles": len(trainer_ev),
             "compiles_total": sum(1 for e in events if e["kind"] == "compile"),
             "compile_s": round(sum(e["seconds"] for e in events if e["kind"] == "compile"), 3),

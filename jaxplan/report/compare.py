@@ -382,7 +382,7 @@ def summary_markdown(doc: dict) -> str:
         lines += [
             f"## `{name}` preset: per algorithm",
             "",
-            f"Mean [95% bootstrap CI] across seeds; {cfg['total_steps']} env steps per run (prefill"
+            f"Mean [95% bootstrap CI] across seeds; {_steps_text(s, name, p)} (prefill"
             f" {cfg['learning_starts']} included); V*(start) = {fmt(p['oracle']['v_star_start'], 5)},"
             f" shortest path {p['oracle']['bfs_length']} moves.",
             "",
@@ -457,6 +457,21 @@ def summary_markdown(doc: dict) -> str:
         lines.append(f"- `{fname}` ({info['kind']}, {info['width']}x{info['height']} px): ![{info['kind']}]({fname})")
     lines.append("")
     return "\n".join(lines)
+
+
+def _steps_text(settings: dict, name: str, p: dict) -> str:
+    """How long a preset's runs trained: the budget, or the stop rule and the env steps run."""
+    budget = p["configs"][BASELINE]["total_steps"]
+    stop = settings.get("stop")
+    if not stop or name not in stop["presets"]:
+        return f"{budget} env steps per run"
+    run = ", ".join(f"{alg} {a['steps_run']}" for alg, a in p["algorithms"].items())
+    return (
+        f"each DQN run stopped once solved — every seed's greedy walk optimal from the start for {stop['rows']}"
+        f" metrics rows running and the policy handed over optimal from every free cell — or at its budget of"
+        f" {budget} env steps (the Q table trains its whole budget); env steps run: {run}; *final* values are"
+        " those at the stop (`--full-budget` trains the whole budget)"
+    )
 
 
 PRESET_BLURB = {

@@ -95,7 +95,11 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
         if what == "init":
             return shard_seeds(jax.vmap(functools.partial(loop.init, config)), devices, 3)
         if what == "run":
-            return shard_seeds(jax.vmap(lambda s: loop.run(config, s, rows)), devices, 1)
+
+            def run_rows(state):  # named: compile events say which program this is
+                return loop.run(config, state, rows)
+
+            return shard_seeds(jax.vmap(run_rows), devices, 1)
         if what == "evaluate":
             return shard_seeds(jax.vmap(functools.partial(loop.evaluate, config)), devices, 1)
 
