@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 test: $(STAMP)  ## the whole suite, slow learning tests included
-	$(PY) -m pytest -q -n 2 --dist loadgroup
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=25
 
 test-fast: $(STAMP)  ## the default fast suite
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"

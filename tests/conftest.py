@@ -4,7 +4,7 @@ import os
 
 import jax
 import pytest
-from helpers import TEST_PROCESS_ENV, TINY_PAPER, subprocess_env
+from helpers import TEST_CACHE, TEST_CACHE_MIN_COMPILE_S, TEST_PROCESS_ENV, TINY_PAPER, subprocess_env
 
 import jaxplan
 from jaxplan.env import make_params
@@ -12,6 +12,22 @@ from jaxplan.training import seed_keys
 
 for _name, _value in TEST_PROCESS_ENV.items():  # before any entry point runs in a test process
     os.environ.setdefault(_name, _value)
+# The session's persistent compilation cache, in the test processes too (``helpers.TEST_CACHE``).
+jax.config.update("jax_compilation_cache_dir", str(TEST_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", TEST_CACHE_MIN_COMPILE_S)
+
+
+@pytest.fixture
+def no_xla_cache():
+    """This test compiles every program itself: the session's persistent cache is off while it
+    runs (for tests that count compiles or store only what their process compiled)."""
+    from jax.experimental.compilation_cache import compilation_cache
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
+    yield
+    jax.config.update("jax_enable_compilation_cache", True)
+    compilation_cache.reset_cache()
 
 
 @pytest.fixture(scope="session")

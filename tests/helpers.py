@@ -7,7 +7,6 @@ tests and module-level programs need them at import time.
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import chex
@@ -30,17 +29,25 @@ PER_EPISODE = ("episode_return", "episode_length", "success_rate", "hazard_rate"
 FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fixed map
 
 
-TEST_CACHE = Path(tempfile.gettempdir()) / f"jaxplan-test-jit-cache-{os.getuid()}"
+# JAX's persistent compilation cache of the test session: the test processes (both xdist
+# workers) and their child processes share it, so a program compiled once in the run is loaded
+# wherever it comes again. It lives in the checkout (cold on a fresh clone, as in CI); programs
+# that compile in less than TEST_CACHE_MIN_COMPILE_S (eager ops) are not kept.
+TEST_CACHE = REPO / ".pytest_cache" / "jaxplan-xla"
+TEST_CACHE_MIN_COMPILE_S = 0.5
 # The entry points' defaults (one CPU device per core, the persistent cache in ~/.cache) would
 # make results depend on the machine's cores; the tests pin one device unless they ask for more
-# (XLA_FLAGS, ``jax_num_cpu_devices``), and keep compiles in a cache of their own.
+# (XLA_FLAGS, ``jax_num_cpu_devices``), and keep compiles in the cache above.
 TEST_PROCESS_ENV = {"JAXPLAN_CPU_DEVICES": "1", "JAXPLAN_CACHE_DIR": str(TEST_CACHE)}
 
 
 def subprocess_env(**extra: str) -> dict:
     """The environment of child processes: ``TEST_PROCESS_ENV`` and a persistent JAX compilation
     cache shared by the tests that compile the same tiny programs."""
-    env = {"JAX_COMPILATION_CACHE_DIR": str(TEST_CACHE), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    env = {
+        "JAX_COMPILATION_CACHE_DIR": str(TEST_CACHE),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
     return os.environ | TEST_PROCESS_ENV | env | extra
 
 

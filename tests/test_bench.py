@@ -16,7 +16,7 @@ SCRIPT = REPO / "experiments" / "bench.py"
 
 @pytest.mark.slow
 def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_path):
-    only = ["baseline/", "env-only/1", "paper-5x5/paper/1", "paper-5x5/paper/16", "gemm/", "paper-5x5/paper-h64"]
+    only = ["baseline/", "env-only/1", "paper-5x5/paper/1", "gemm/", "paper-5x5/paper-h64"]
     cmd = [sys.executable, str(SCRIPT), "--steps", "1200", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -16,9 +16,10 @@ from jaxplan.training import exported, loop, programs, runtime
 
 
 @pytest.fixture
-def store(tmp_path, monkeypatch):
+def store(tmp_path, monkeypatch, no_xla_cache):
     """The store on at a fresh folder, with a program cache of this test's own (a new process:
-    nothing traced in memory); both are put back afterwards."""
+    nothing traced in memory) and no persistent XLA cache (every program compiled here, so its
+    executable is stored); all put back afterwards."""
     folder = tmp_path / "exported"
     monkeypatch.setattr(exported, "_STORE", folder)
     monkeypatch.setattr(programs, "_PROGRAMS", collections.OrderedDict())

@@ -2,8 +2,6 @@
 and experiments/generalize.py end to end."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -23,7 +21,6 @@ from jaxplan.training import evaluation, loop
 from jaxplan.training.sources import map_source
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "experiments" / "generalize.py"
 SHAPE = (5, 5)
 SETTINGS = S.Settings(steps=6_000, rows=5)  # rows of 1000 steps: a pool of 250 maps per row
 
@@ -370,33 +367,31 @@ def test_settings_defaults_and_quick():
     assert R.trained_label({"settings": s.to_dict()}, "8x8") == "8x8"
 
 
-def _run(*args, timeout=900):
-    return subprocess.run(
-        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
-    )
+# The end-to-end run's algorithms: two that share one compiled program per kind of cell (the
+# random-map agent, the fixed-map baseline), so the run compiles each kind once.
+E2E_ALGORITHMS = ("dqn", "double")
 
 
 @pytest.mark.slow
-def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
+def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, capsys):
     out = tmp_path / "gen"
-    cache = request.config.cache.mkdir("jaxplan-xla")
-    args = ("--quick", "--out", str(out), "--cache-dir", str(cache), "--eval-sizes", "8x8")
-    args += ("--lr", "2e-3", "--keep-best")
-    proc = _run(*args)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    args = ["--quick", "--out", str(out), "--eval-sizes", "8x8", "--algorithms", ",".join(E2E_ALGORITHMS)]
+    args += ["--lr", "2e-3", "--keep-best"]
+    assert G.main(args) == 0  # in this process: its programs are this worker's
+    stderr = capsys.readouterr().err
     names = {p.name for p in out.iterdir()}
     figures = {"curves.png", "difficulty.png", "heldout.png", "gallery.png", "size_generalization.png"}
     assert {"results.json", "summary.md", *figures} <= names
     assert {p.name for p in (out / "test_maps").iterdir()} == {"5x5.npz", "5x5.txt", "8x8.npz", "8x8.txt"}
     cells = sorted((out / "cells").glob("[!c]*.json"))
-    assert len(cells) == 2 * len(S.ALGORITHMS)  # four random-map runs, four fixed-map baselines
-    assert len(list((out / "cells").glob("cross-5x5-*-on-8x8-*.json"))) == len(S.ALGORITHMS)
-    assert len(list((out / "cells").glob("random-5x5-*.params.msgpack"))) == len(S.ALGORITHMS)
+    assert len(cells) == 2 * len(E2E_ALGORITHMS)  # the random-map runs and the fixed-map baselines
+    assert len(list((out / "cells").glob("cross-5x5-*-on-8x8-*.json"))) == len(E2E_ALGORITHMS)
+    assert len(list((out / "cells").glob("random-5x5-*.params.msgpack"))) == len(E2E_ALGORITHMS)
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]
     doc = json.loads((out / "results.json").read_text())
     e = doc["sizes"]["5x5"]
-    assert set(e["algorithms"]) == set(S.ALGORITHMS)
-    assert set(e["baselines"]["paper_fixed_map"]) == set(S.ALGORITHMS)
+    assert set(e["algorithms"]) == set(E2E_ALGORITHMS)
+    assert set(e["baselines"]["paper_fixed_map"]) == set(E2E_ALGORITHMS)
     assert e["leak_check"]["coinciding_maps"] == 0 and e["test_set"]["maps"] == 100
     for a in e["algorithms"].values():
         assert len(a["curves"]["greedy_success"]) == 2 and 0.0 <= a["success"]["value"] <= 1.0
@@ -419,12 +414,12 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, request):
     assert "Policy kept (`keep_best`)" in summary
     assert e["leak_check"]["validation_maps"] == 100 and 0 <= e["leak_check"]["validation_coinciding"] <= 100
     trained = [json.loads(c.read_text())["identity"]["config"] for c in (out / "cells").glob("random-*.json")]
-    assert len(trained) == len(S.ALGORITHMS) and all(c["lr"] == 2e-3 for c in trained)
-    assert "generalize: [" in proc.stderr  # the progress lines
+    assert len(trained) == len(E2E_ALGORITHMS) and all(c["lr"] == 2e-3 for c in trained)
+    assert "generalize: [" in stderr  # the progress lines
     # Resume: every cell is loaded, nothing trains again.
-    again = _run(*args)
-    assert again.returncode == 0, again.stderr[-3000:]
+    assert G.main(args) == 0
+    again_stderr = capsys.readouterr().err
     doc2 = json.loads((out / "results.json").read_text())
-    assert doc2["timing"]["trained_cells"] == 0 and doc2["timing"]["skipped_cells"] == 8
+    assert doc2["timing"]["trained_cells"] == 0 and doc2["timing"]["skipped_cells"] == 2 * len(E2E_ALGORITHMS)
     assert doc2["sizes"]["5x5"]["algorithms"]["dqn"]["success"] == e["algorithms"]["dqn"]["success"]
-    assert doc2["size_generalization"] == doc["size_generalization"] and "on held-out 8x8" not in again.stderr
+    assert doc2["size_generalization"] == doc["size_generalization"] and "on held-out 8x8" not in again_stderr

@@ -3,11 +3,16 @@
 - On the 1x4 corridor every algorithm's learned Q at the start is within 0.1 of Q*
   (value iteration), for every action and every seed.
 - With the ``default`` preset, at least 90% of 16 seeds of each DQN algorithm end with a greedy
-  policy that walks the BFS-shortest path from the start, on ``tutorial-4x4`` and ``paper-5x5``.
+  policy that walks the BFS-shortest path from the start, on ``tutorial-4x4`` and ``paper-5x5``
+  (two algorithms per call, each run ending once solved or at the preset's budget).
 - No NaN or inf in any output (beyond the documented per-episode NaNs and the length ratio
   of failed walks, checked to occur exactly where designed).
 """
 
+import functools
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import assert_outputs_finite
@@ -16,6 +21,7 @@ import jaxplan
 from jaxplan import planning
 from jaxplan.config import preset
 from jaxplan.env import make_params
+from jaxplan.training import SolvedStop
 
 pytestmark = pytest.mark.slow
 
@@ -23,6 +29,7 @@ DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
 CORRIDOR_SEEDS = 8
 GOAL_SEEDS = 16
 MIN_OPTIMAL_RATE = 0.9
+STOP_ROWS = 3  # the default preset's runs end once every seed's walk is optimal this many rows running
 
 
 def _group(algorithm: str, map_name: str) -> str:
@@ -66,6 +73,23 @@ def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
     assert np.all(result.evaluation.optimal)
 
 
+@functools.cache
+def _default_run(map_name: str, dueling: bool):
+    """The default preset's two algorithms of one head (DQN and Double DQN, or Dueling and Double +
+    Dueling) on ``map_name``, ``GOAL_SEEDS`` seeds each, in one call: the double flag is traced, so
+    they are one program (``GOAL_SEEDS`` lanes of each). The run ends once every seed's greedy walk
+    from the start has been optimal for ``STOP_ROWS`` rows running (or at the preset's budget);
+    ``keep_best`` hands over each seed's best row. Returns {algorithm: its lanes of the result}."""
+    algorithms = ("dueling", "double_dueling") if dueling else ("dqn", "double")
+    config = preset(algorithms[0], "default", map=map_name)
+    hp = config.hyperparams()
+    double = jnp.repeat(jnp.asarray([False, True]), GOAL_SEEDS)
+    hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (2 * GOAL_SEEDS, *jnp.shape(x))), hp).replace(double=double)
+    result = jaxplan.train(config, seeds=2 * GOAL_SEEDS, hparams=hparams, stop=SolvedStop(STOP_ROWS))
+    lanes = {a: slice(i * GOAL_SEEDS, (i + 1) * GOAL_SEEDS) for i, a in enumerate(algorithms)}
+    return config, {a: jax.tree.map(lambda x, sl=sl: x[sl], result) for a, sl in lanes.items()}
+
+
 @pytest.mark.parametrize(
     ("algorithm", "map_name"),
     [
@@ -75,8 +99,8 @@ def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
     ],
 )
 def test_default_preset_finds_the_shortest_path_for_most_seeds(algorithm, map_name):
-    config = preset(algorithm, "default", map=map_name)
-    result = jaxplan.train(config, seeds=GOAL_SEEDS)
+    config, runs = _default_run(map_name, "dueling" in algorithm)
+    result = runs[algorithm]
     assert_outputs_finite(result)
     optimal = np.asarray(result.evaluation.optimal)
     rate = optimal.mean()
