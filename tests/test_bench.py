@@ -16,7 +16,7 @@ SCRIPT = REPO / "experiments" / "bench.py"
 
 @pytest.mark.slow
 def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_path):
-    only = ["baseline/", "env-only/1", "paper-5x5/paper/1", "gemm/", "paper-5x5/paper-h64"]
+    only = ["baseline/", "env-only/1", "paper-5x5/paper/1$", "gemm/", "paper-5x5/paper-h64"]
     cmd = [sys.executable, str(SCRIPT), "--steps", "1200", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -24,6 +24,8 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
     rows = {r["name"]: r for r in report["workloads"]}
     names = {"baseline/python-loop/1", "baseline/numpy-loop/1", "env-only/1", "paper-5x5/paper/1", "gemm/fp32/1"}
     assert names <= set(rows)  # --only takes prefixes (env-only/1 also runs env-only/1024)
+    # ... and with a trailing $ only the workload named: paper/1, not paper/16 or paper/1024.
+    assert "env-only/1024" in rows and [n for n in rows if n.startswith("paper-5x5/paper/1")] == ["paper-5x5/paper/1"]
     loop_rate, numpy_rate = (rows[f"baseline/{k}-loop/1"]["steps_per_s"] for k in ("python", "numpy"))
     for r in rows.values():
         assert r["peak_rss_mb"] > 0

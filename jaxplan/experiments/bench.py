@@ -282,12 +282,19 @@ def run_one(
     )
 
 
+def _matches(name: str, pattern: str) -> bool:
+    """``--only``: a prefix of the workload's name, or with a trailing ``$`` the whole name."""
+    return name == pattern[:-1] if pattern.endswith("$") else name.startswith(pattern)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=20_200, help="env steps per seed (default 20200)")
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats; the median is reported")
     parser.add_argument("--out", default="results/bench", help="folder for bench.json")
-    parser.add_argument("--only", nargs="*", default=None, help="workload name prefixes to run")
+    parser.add_argument(
+        "--only", nargs="*", default=None, help="workload name prefixes to run (a name ending in $: that workload only)"
+    )
     parser.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0:
@@ -300,7 +307,7 @@ def main(argv=None) -> int:
         print(json.dumps(out))
         return 0
 
-    chosen = [w for w in WORKLOADS if not args.only or any(w[0].startswith(p) for p in args.only)]
+    chosen = [w for w in WORKLOADS if not args.only or any(_matches(w[0], p) for p in args.only)]
     if not chosen:
         parser.error(f"--only {args.only} matches no workload; names: {', '.join(w[0] for w in WORKLOADS)}")
     rows = []

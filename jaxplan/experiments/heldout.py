@@ -67,6 +67,15 @@ def draw_training_maps(config, dist, n: int, seed: int = 1):
     return stored_program(("train_maps", config.map_shape, config.map_min_shape), build)(keys, dist)
 
 
+def validation_maps(config, dist):
+    """The validation maps the trainer of ``config`` scores every row (``RandomMaps.eval_maps``),
+    as one compiled program (called eagerly, its vmapped generator compiled op by op: 136
+    compiles on 24x24)."""
+    source = map_source(config)
+    key = ("validation_maps", config.map_shape, config.map_min_shape, config.num_eval_maps)
+    return stored_program(key, lambda: jax.jit(source.eval_maps))(dist)
+
+
 def reserved_pairs(shape, start, goal) -> np.ndarray:
     """(M,) bool: whether each map's (start, goal) pair is reserved for the test split."""
     h, w = shape
@@ -80,7 +89,7 @@ def leak_check(config, dist, test: MapSet, n_train: int = LEAK_CHECK_MAPS, seed:
     """Draw ``n_train`` training maps with the trainer's generator and compare with the test set;
     the same for the trainer's validation maps (scored every row; what ``keep_best`` chooses by)."""
     train = MapSet.from_params(draw_training_maps(config, dist, n_train, seed))
-    validation = MapSet.from_params(map_source(config).eval_maps(dist))
+    validation = MapSet.from_params(validation_maps(config, dist))
     test_keys = set(test.map_keys())
     train_keys = train.map_keys()
     return {
