@@ -234,12 +234,12 @@ def scored_cells(params: EnvParams, dist: chex.Array) -> chex.Array:
     return nonterminal_mask(params) & (dist > 0)
 
 
-def evaluate_policy(policy, params: EnvParams, dist: chex.Array | None = None) -> Evaluation:
+def evaluate_policy(policy, params: EnvParams) -> Evaluation:
     """The greedy walks of ``policy`` (a Q table (H, W, 4), ties to the lowest action, or an
     action table (H, W) int) from the start and from every free cell, as ``greedy_rollout``
-    walks them; ``dist`` is ``bfs_distances(params)`` if given. Every walk comes from one
-    ``greedy_walks`` (pointer doubling), not H*W rollouts: the same values."""
-    dist = bfs_distances(params) if dist is None else dist
+    walks them. Every walk comes from one ``greedy_walks`` (pointer doubling), not H*W
+    rollouts: the same values."""
+    dist = bfs_distances(params)
     walks = greedy_walks(policy, params)
     start = params.start
     bfs_len = dist[start[0], start[1]]
