@@ -299,6 +299,11 @@ def _host(result) -> dict:
     }
 
 
+def steps_run(host: dict) -> int:
+    """The env steps a run trained (prefill included): its budget, or fewer if it stopped once solved."""
+    return int(host["metrics"]["env_steps"][0, -1])
+
+
 def run_loggers(logdir: str | None, *names: str) -> list:
     """TensorBoard event files and ``metrics.csv`` under ``logdir/names...`` (none without ``logdir``)."""
     if logdir is None:
@@ -362,7 +367,7 @@ def run_all(
                     "device": str(device),
                     "seeds": seeds,
                     "total_steps": cfg.total_steps,
-                    "steps_run": int(host["metrics"]["env_steps"][0, -1]),
+                    "steps_run": steps_run(host),
                     "compile_and_dispatch_s": round(t1 - t0, 3),
                     "run_s": round(t2 - t1, 3),
                     "wall_s": round(t2 - t0, 3),
@@ -508,7 +513,7 @@ def _main(args, argv) -> int:
             "algorithms": {
                 alg: {
                     "seeds": seeds,
-                    "steps_run": int(results[(name, alg)]["metrics"]["env_steps"][0, -1]),
+                    "steps_run": steps_run(results[(name, alg)]),
                     "final": final[alg],
                     "per_seed": per_seed(results[(name, alg)]),
                     "curves": curves(results[(name, alg)], args.seed, f"{name}/{alg}"),
