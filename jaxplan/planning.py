@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from jaxplan.carry import batched_like
 from jaxplan.env import constants as C
-from jaxplan.env import dynamics
+from jaxplan.env import dynamics, prng
 from jaxplan.env.bfs import UNREACHABLE, bfs_distances
 from jaxplan.env.types import EnvParams
 
@@ -210,9 +210,9 @@ def random_rollout(
     max_steps = h * w if max_steps is None else int(max_steps)
 
     def act(pos, k):
-        return jax.random.randint(k, (), 0, C.NUM_ACTIONS)
+        return prng.randint(k, (), 0, C.NUM_ACTIONS)
 
-    return rollout(act, params, start, max_steps, noise=jax.random.split(key, max_steps))
+    return rollout(act, params, start, max_steps, noise=prng.split(key, max_steps))
 
 
 class Evaluation(NamedTuple):

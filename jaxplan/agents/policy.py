@@ -1,8 +1,9 @@
 """The epsilon-greedy actor and its schedule."""
 
 import chex
-import jax
 import jax.numpy as jnp
+
+from jaxplan.env import prng
 
 
 def linear_epsilon(step: chex.Array, start: chex.Array, end: chex.Array, decay_steps: chex.Array) -> chex.Array:
@@ -16,7 +17,7 @@ def linear_epsilon(step: chex.Array, start: chex.Array, end: chex.Array, decay_s
 
 def greedy_action(key: chex.PRNGKey, q: chex.Array) -> chex.Array:
     """argmax of ``q`` (4,), ties broken uniformly at random (a zero Q table is not 'always up')."""
-    noise = jax.random.uniform(key, q.shape)
+    noise = prng.uniform(key, q.shape)
     return jnp.argmax(jnp.where(q >= jnp.max(q), noise, -1.0)).astype(jnp.int32)
 
 
@@ -26,7 +27,7 @@ def epsilon_greedy(key: chex.PRNGKey, q: chex.Array, epsilon: chex.Array) -> che
     One draw of ``2 + num_actions`` uniforms serves the coin, the random action and the
     tie-break noise (one PRNG call per step instead of four); see ``epsilon_greedy_uniform``.
     """
-    return epsilon_greedy_uniform(jax.random.uniform(key, (2 + q.shape[-1],)), q, epsilon)
+    return epsilon_greedy_uniform(prng.uniform(key, (2 + q.shape[-1],)), q, epsilon)
 
 
 def epsilon_greedy_uniform(u: chex.Array, q: chex.Array, epsilon: chex.Array) -> chex.Array:

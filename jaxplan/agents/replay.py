@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxplan.env import prng
+
 
 class Transition(NamedTuple):
     """One step ``(s, a, r, s', terminated)``; batched transitions add a leading axis."""
@@ -65,7 +67,7 @@ def replay_sample(buffer: Replay, key: chex.PRNGKey, batch_size: int) -> Transit
 def sample_slots(key: chex.PRNGKey, size: chex.Array, shape: tuple[int, ...]) -> chex.Array:
     """Uniform slot indices in ``[0, size)`` (``size`` broadcasts against ``shape``; 0 counts as 1):
     int32 of ``shape``."""
-    return jax.random.randint(key, shape, 0, jnp.maximum(size, 1))
+    return prng.randint(key, shape, 0, jnp.maximum(size, 1))
 
 
 def replay_gather(buffer: Replay, slots: chex.Array) -> Transition:

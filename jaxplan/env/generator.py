@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.env import constants as C
+from jaxplan.env import prng
 from jaxplan.env.bfs import bfs_distances
 from jaxplan.env.types import EnvParams, make_env_params
 
@@ -33,9 +34,9 @@ def _start_goal(key: chex.PRNGKey, num_cells: int, split: str) -> tuple[chex.Arr
     Under ``"test"`` a start with no reserved partner is replaced by the first start that has
     one, so the pair is always reserved.
     """
-    key_start, key_goal = jax.random.split(key)
+    key_start, key_goal = prng.split(key)
     cells = jnp.arange(num_cells)
-    start = jax.random.randint(key_start, (), 0, num_cells)
+    start = prng.randint(key_start, (), 0, num_cells)
     if split == "test":
         has_partner = jax.vmap(lambda s: jnp.any(held_out_pair(s, cells, num_cells) & (cells != s)))(cells)
         start = jnp.where(has_partner[start], start, jnp.argmax(has_partner))
@@ -43,7 +44,7 @@ def _start_goal(key: chex.PRNGKey, num_cells: int, split: str) -> tuple[chex.Arr
     if split != "all":
         reserved = held_out_pair(start, cells, num_cells)
         allowed = allowed & (reserved if split == "test" else ~reserved)
-    noise = jax.random.uniform(key_goal, (num_cells,))
+    noise = prng.uniform(key_goal, (num_cells,))
     goal = jnp.argmax(jnp.where(allowed, noise, -1.0))
     return start, goal
 
@@ -53,7 +54,7 @@ def _draw_cells(key: chex.PRNGKey, shape, wall_density, hazard_density) -> chex.
     with probability ``hazard_density``, else empty."""
     h, w = shape
     # Drawn flat and reshaped: the same values, and half the XLA compile time of an (H, W) draw under vmap.
-    u = jax.random.uniform(key, (h * w,)).reshape(h, w)
+    u = prng.uniform(key, (h * w,)).reshape(h, w)
     return jnp.where(u < wall_density, C.WALL, jnp.where(u < wall_density + hazard_density, C.HAZARD, C.EMPTY))
 
 
@@ -70,7 +71,7 @@ def _place(cells: chex.Array, start_index: chex.Array, goal_index: chex.Array):
 def _candidate(key: chex.PRNGKey, shape, wall_density, hazard_density, split: str = "all"):
     """One unchecked layout: (cells (H, W) int8, start (2,), goal (2,))."""
     h, w = shape
-    key_cells, key_pair = jax.random.split(key)
+    key_cells, key_pair = prng.split(key)
     cells = _draw_cells(key_cells, shape, wall_density, hazard_density)
     start_index, goal_index = _start_goal(key_pair, h * w, split)
     return _place(cells, start_index, goal_index)
@@ -90,10 +91,10 @@ def window_mask(corner: chex.Array, size: chex.Array, shape: tuple[int, int]) ->
 def _draw_window(key: chex.PRNGKey, shape: tuple[int, int], min_shape: tuple[int, int]):
     """(corner (2,) int32, size (2,) int32): rows uniform in min_shape[0]..H and, independently,
     cols in min_shape[1]..W, at a uniform offset inside the (H, W) frame."""
-    key_size, key_corner = jax.random.split(key)
+    key_size, key_corner = prng.split(key)
     lo, hi = jnp.asarray(min_shape, jnp.int32), jnp.asarray(shape, jnp.int32)
-    size = jax.random.randint(key_size, (2,), lo, hi + 1, jnp.int32)
-    corner = jax.random.randint(key_corner, (2,), 0, hi - size + 1, jnp.int32)
+    size = prng.randint(key_size, (2,), lo, hi + 1, jnp.int32)
+    corner = prng.randint(key_corner, (2,), 0, hi - size + 1, jnp.int32)
     return corner, size
 
 
@@ -151,16 +152,16 @@ def _window_candidate(key: chex.PRNGKey, shape, inside, counts, wall_density, ha
     window's starts with a goal the split allows, the goal uniform among those goals.
     """
     h, w = shape
-    key_cells, key_start, key_goal = jax.random.split(key, 3)
+    key_cells, key_start, key_goal = prng.split(key, 3)
     cells = jnp.where(inside, _draw_cells(key_cells, shape, wall_density, hazard_density), C.WALL)
     flat = jnp.arange(h * w)
-    start_noise = jax.random.uniform(key_start, (h * w,))
+    start_noise = prng.uniform(key_start, (h * w,))
     start = jnp.argmax(jnp.where(counts > 0, start_noise, -1.0))
     allowed = inside.reshape(-1) & (flat != start)
     if split != "all":
         reserved = held_out_pair(start, flat, h * w)
         allowed = allowed & (reserved if split == "test" else ~reserved)
-    goal = jnp.argmax(jnp.where(allowed, jax.random.uniform(key_goal, (h * w,)), -1.0))
+    goal = jnp.argmax(jnp.where(allowed, prng.uniform(key_goal, (h * w,)), -1.0))
     return _place(cells, start, goal)
 
 
@@ -225,15 +226,15 @@ def random_params_and_window(
     min_shape = None if min_shape is None else (int(min_shape[0]), int(min_shape[1]))
     check_shapes(shape, split, min_shape)
     if min_shape is None or min_shape == shape:
-        keys = jax.random.split(key, max_tries)
+        keys = prng.split(key, max_tries)
         cells, starts, goals = jax.vmap(lambda k: _candidate(k, shape, wall_density, hazard_density, split))(keys)
         corner, size = jnp.zeros(2, jnp.int32), jnp.asarray(shape, jnp.int32)
     else:
-        key_window, key_maps = jax.random.split(key)
+        key_window, key_maps = prng.split(key)
         corner, size = _draw_window(key_window, shape, min_shape)
         corner, size, counts = _allowed_window(corner, size, shape, split)
         inside = window_mask(corner, size, shape)
-        keys = jax.random.split(key_maps, max_tries)
+        keys = prng.split(key_maps, max_tries)
         cells, starts, goals = jax.vmap(
             lambda k: _window_candidate(k, shape, inside, counts, wall_density, hazard_density, split)
         )(keys)

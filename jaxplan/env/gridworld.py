@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.env import constants as C
-from jaxplan.env import dynamics
+from jaxplan.env import dynamics, prng
 from jaxplan.env.maps import GridMap, check_map, format_problems
 from jaxplan.env.spaces import Box, Discrete
 from jaxplan.env.types import EnvParams, EnvState, make_env_params
@@ -114,7 +114,7 @@ class GridWorld:
     ) -> tuple[chex.Array, EnvState, chex.Array, chex.Array, chex.Array, dict[str, Any]]:
         """One step with auto-reset: (obs, state, reward, terminated, truncated, info)."""
         params = self.default_params if params is None else params
-        key_reset, _ = jax.random.split(key)
+        key_reset, _ = prng.split(key)
         out = dynamics.outcome(params, state.pos, jnp.asarray(action, jnp.int32))
         time = state.time + 1
         terminated = out.terminated

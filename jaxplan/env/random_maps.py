@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxplan.env import constants as C
+from jaxplan.env import prng
 from jaxplan.env.generator import SPLITS, check_shapes, random_params
 from jaxplan.env.gridworld import GridWorld, observation_shape, observe
 from jaxplan.env.spaces import Box, Discrete
@@ -233,7 +234,7 @@ class RandomMapGridWorld:
         """``pool_size`` maps drawn together: each field gets a leading (P,) axis."""
         if self.pool_size is None:
             raise ValueError("pool_size: None; rule: sample_pool needs an env made with a pool_size")
-        return jax.vmap(lambda k: self.sample_layout(k, params))(jax.random.split(key, self.pool_size))
+        return jax.vmap(lambda k: self.sample_layout(k, params))(prng.split(key, self.pool_size))
 
     def refill(self, key: chex.PRNGKey, state: RandomMapState, params: MapDistribution) -> RandomMapState:
         """Replace the pool with fresh maps (the current episode goes on on its map)."""
@@ -269,7 +270,7 @@ class RandomMapGridWorld:
     ) -> tuple[chex.Array, RandomMapState, chex.Array, chex.Array, chex.Array, dict[str, Any]]:
         """One step; at an episode's end, auto-reset onto the next random map."""
         params = self.default_params if params is None else params
-        key_step, key_reset = jax.random.split(key)
+        key_step, key_reset = prng.split(key)
         inner = EnvState(pos=state.pos, time=state.time)
         _, inner, reward, terminated, truncated, info = self._fixed.step(key_step, inner, action, state.layout)
         continued = state.replace(pos=inner.pos, time=inner.time)
