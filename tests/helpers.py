@@ -6,6 +6,7 @@ tests and module-level programs need them at import time.
 """
 
 import hashlib
+import math
 import os
 from pathlib import Path
 
@@ -39,6 +40,13 @@ TEST_CACHE_MIN_COMPILE_S = 0.5
 # make results depend on the machine's cores; the tests pin one device unless they ask for more
 # (XLA_FLAGS, ``jax_num_cpu_devices``), and keep compiles in the cache above.
 TEST_PROCESS_ENV = {"JAXPLAN_CPU_DEVICES": "1", "JAXPLAN_CACHE_DIR": str(TEST_CACHE)}
+
+
+def flat_draw(draw, key, shape, *args):
+    """``draw(key, *args, shape)`` (``jax.random.normal``, ``bernoulli``, ...) drawn flat and
+    reshaped: the same values, without the steep compile of a threefry over a rank-3 or rank-4
+    shape (``jaxplan.env.prng``)."""
+    return draw(key, *args, (math.prod(shape),)).reshape(shape)
 
 
 def subprocess_env(**extra: str) -> dict:

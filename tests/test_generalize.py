@@ -13,6 +13,7 @@ from jaxplan import planning, train
 from jaxplan.env import constants as C
 from jaxplan.env import make_params, observe
 from jaxplan.env.maps import parse
+from jaxplan.env.mapset import MapSet
 from jaxplan.experiments import generalize as G
 from jaxplan.experiments import generalize_setup as S
 from jaxplan.experiments import heldout as H
@@ -124,8 +125,10 @@ def test_heldout_maps_never_appear_in_training(shape):
     # Same distribution otherwise: wall shares agree.
     assert abs((ts.cells == 1).mean() - (tr_cells == 1).mean()) < 0.02
 
-    leak = H.leak_check(cfg, S.training_distribution(cfg), ts, n_train=5_000)
-    assert leak["coinciding_maps"] == 0
+    # leak_check's figures on these maps (its own draw is the same program: covered end to end)
+    validation = MapSet.from_params(H.validation_maps(cfg, S.training_distribution(cfg)))
+    leak = H.leak_report(MapSet.from_params(train_maps), validation, ts)
+    assert leak["coinciding_maps"] == 0 and leak["train_maps_drawn"] == 20_000
     assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
 
 
@@ -145,7 +148,8 @@ def test_heldout_maps_never_appear_in_a_training_stream_of_mixed_sizes():
     rows = (cells != C.WALL).any(axis=2).sum(axis=1)
     cols = (cells != C.WALL).any(axis=1).sum(axis=1)
     assert rows.max() == 8 and cols.max() == 8 and (rows <= 5).mean() > 0.2 and (cols <= 5).mean() > 0.2
-    leak = H.leak_check(cfg, S.training_distribution(cfg), ts, n_train=5_000)
+    validation = MapSet.from_params(H.validation_maps(cfg, S.training_distribution(cfg)))
+    leak = H.leak_report(MapSet.from_params(train_maps), validation, ts)
     assert leak["coinciding_maps"] == 0 and leak["train_pairs_reserved"] == 0.0
 
 
@@ -206,7 +210,7 @@ def test_chunked_evaluation_matches_the_trainer(monkeypatch):
     ts = H.make_test_set(SHAPE, 150, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
     maps = ts.params()
     obs = jnp.zeros(loop.parts(cfg).obs_shape)
-    params = jax.vmap(lambda k: loop.parts(cfg).network.init(k, obs))(jax.random.split(jax.random.key(0), 2))
+    params = jax.jit(jax.vmap(lambda k: loop.parts(cfg).network.init(k, obs)))(jax.random.split(jax.random.key(0), 2))
     got = evaluation.evaluate_on_maps(cfg, params, maps, gallery=[3, 7])
     want, q = jax.vmap(lambda p: loop.evaluate_maps(cfg, p, maps))(params)
     np.testing.assert_array_equal(got["success"], np.asarray(want.success))
@@ -232,7 +236,7 @@ def test_size_generalization_scores_the_saved_parameters_on_other_sizes(tmp_path
     cfg = S.training_config("dqn", SHAPE, S.Settings(steps=6_000, rows=5, hidden=(16,)))
     parts = loop.parts(cfg)
     obs = jnp.zeros(parts.obs_shape)
-    params = jax.vmap(lambda k: parts.network.init(k, obs))(jax.random.split(jax.random.key(3), 2))
+    params = jax.jit(jax.vmap(lambda k: parts.network.init(k, obs)))(jax.random.split(jax.random.key(3), 2))
     test_sets = {ts.name: ts for ts in (H.make_test_set(s, 40, 0.2, 0.1) for s in (SHAPE, (8, 8)))}
     cell = G.Cell("random", "dqn", "5x5", cfg, {}, "c0ffee")
     store = CellStore(tmp_path)
@@ -249,7 +253,7 @@ def test_size_generalization_scores_the_saved_parameters_on_other_sizes(tmp_path
     one = jax.tree.map(lambda x: x[0], params)
     grid = jax.tree.map(lambda x: x[0], test_sets["8x8"].params())
     plan_obs = observe(cfg.obs_mode, jnp.zeros((2,), jnp.int32), grid)
-    planned = {n: parts.network.clone(every_cell=True, iterations=n).apply(one, plan_obs) for n in (9, 20)}
+    planned = {n: jax.jit(parts.network.clone(every_cell=True, iterations=n).apply)(one, plan_obs) for n in (9, 20)}
     assert vin_iterations((8, 8)) == 20 and vin_iterations(SHAPE) == 14
     # the 8x8 grid's own depth (up to float rounding: vmapped over seeds there, not here)
     np.testing.assert_allclose(np.asarray(q[0, 0]), np.asarray(planned[20]), rtol=1e-5, atol=1e-6)

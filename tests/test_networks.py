@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import flat_draw
 
 from jaxplan.agents.networks import (
     PLAIN_DUELING_ENV,
@@ -78,7 +79,7 @@ def test_mlp_maps_offset_batch_to_four_q_values(dueling):
 def test_dueling_cnn_maps_grid_batch_to_four_q_values():
     # One CNN for shapes and the dueling identity: conv compiles are the slow part here.
     net = make_network("cnn", (32,), True, "default", obs_rank=3)
-    obs = jax.random.bernoulli(KEY, 0.3, (6, 5, 5, 4)).astype(jnp.float32)
+    obs = flat_draw(jax.random.bernoulli, KEY, (6, 5, 5, 4), 0.3).astype(jnp.float32)
     params = net.init(KEY, obs[0])
     assert "Conv_0" in params["params"] and "Conv_1" in params["params"]
     q, inter = _with_intermediates(net, params, obs)
@@ -95,7 +96,7 @@ def test_dueling_cnn_maps_grid_batch_to_four_q_values():
 def test_mlp_on_grid_observation_flattens_it():
     grid = make_network("mlp", (16,), False, "default", obs_rank=3)
     flat = make_network("mlp", (16,), False, "default", obs_rank=1)
-    obs = jax.random.bernoulli(KEY, 0.3, (6, 5, 5, 4)).astype(jnp.float32)
+    obs = flat_draw(jax.random.bernoulli, KEY, (6, 5, 5, 4), 0.3).astype(jnp.float32)
     params = grid.init(KEY, obs[0])
     assert params["params"]["Dense_0"]["kernel"].shape == (5 * 5 * 4, 16)
     q = grid.apply(params, obs)
@@ -158,8 +159,8 @@ def _np_neighbourhoods(x):
 
 
 def test_neighbourhoods_dense_is_a_same_convolution():
-    x = jax.random.normal(KEY, (2, 5, 6, 3))
-    kernel = jax.random.normal(jax.random.key(3), (3, 3, 3, 7))  # HWIO
+    x = flat_draw(jax.random.normal, KEY, (2, 5, 6, 3))
+    kernel = flat_draw(jax.random.normal, jax.random.key(3), (3, 3, 3, 7))  # HWIO
     want = jax.lax.conv_general_dilated(x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
     got = neighbourhoods(x) @ kernel.reshape(27, 7)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
@@ -191,7 +192,7 @@ def _np_vin(params, obs, iterations):
 
 
 def _grid_obs(key, n, shape=(5, 5)):
-    layout = jax.random.bernoulli(key, 0.3, (n, *shape, 3)).astype(jnp.float32)
+    layout = flat_draw(jax.random.bernoulli, key, (n, *shape, 3), 0.3).astype(jnp.float32)
     agent = jax.nn.one_hot(jax.random.randint(jax.random.key(9), (n,), 0, shape[0] * shape[1]), shape[0] * shape[1])
     return jnp.concatenate([layout, agent.reshape(n, *shape, 1)], axis=-1)
 
@@ -272,7 +273,7 @@ def test_flat_initializers_equal_flax_initializers_bitwise(shape):
 @pytest.mark.parametrize("k", [1, 2, UNROLL_MAX, UNROLL_MAX + 1, 64])
 def test_matmul_equals_the_plain_product_unrolled_or_not(k):
     ka, kb = jax.random.split(KEY)
-    a, b = jax.random.normal(ka, (3, 5, k)), jax.random.normal(kb, (k, 4))
+    a, b = flat_draw(jax.random.normal, ka, (3, 5, k)), jax.random.normal(kb, (k, 4))
     np.testing.assert_allclose(_matmul(a, b), a @ b, rtol=1e-5, atol=1e-5)
 
 
@@ -302,9 +303,9 @@ def test_matmul_unrolls_up_to_unroll_max_terms():
 )
 def test_small_matmul_value_and_gradients_match_a_plain_matmul(lead, rows, n_in, n_out):
     kx, kw, kg = jax.random.split(KEY, 3)
-    x = jax.random.normal(kx, (*lead, rows, n_in))
+    x = flat_draw(jax.random.normal, kx, (*lead, rows, n_in))
     w = jax.random.normal(kw, (n_in, n_out))
-    g = jax.random.normal(kg, (*lead, rows, n_out))
+    g = flat_draw(jax.random.normal, kg, (*lead, rows, n_out))
 
     def via(f):
         y, vjp = jax.vjp(f, x, w)
@@ -346,7 +347,7 @@ def test_paper_network_update_has_no_dot():
 def test_small_kernels_take_the_small_matmul_and_gradients_match_dense():
     # A network with small kernels (2 x 10, 10 x 4) against the same parameters in plain flax Dense.
     module = QNetwork(hidden=(10,), init_scheme="tutorial")
-    obs = jax.random.normal(KEY, (3, 32, 2))
+    obs = flat_draw(jax.random.normal, KEY, (3, 32, 2))
     params = module.init(jax.random.key(1), obs[0])
     assert params["params"]["Dense_0"]["kernel"].size <= SMALL_KERNEL_ENTRIES
 
@@ -369,7 +370,7 @@ def test_small_kernels_take_the_small_matmul_and_gradients_match_dense():
 
 @pytest.mark.parametrize("n", [1, 3, 4, 6, 8])
 def test_sum_last_equals_the_sum_over_the_last_axis(n):
-    x = jax.random.normal(KEY, (5, 2, n))
+    x = flat_draw(jax.random.normal, KEY, (5, 2, n))
     got = _sum_last(x)
     assert got.shape == (5, 2, 1)
     np.testing.assert_allclose(got, x.sum(-1, keepdims=True), rtol=1e-6, atol=1e-6)
@@ -386,9 +387,9 @@ def test_sum_last_of_four_adds_halves_pairwise_by_hand():
 @pytest.mark.parametrize("lead", [(), (7,), (3, 32)])
 def test_dueling_combine_value_and_gradients_match_mean_and_autodiff(lead):
     kv, ka, kg = jax.random.split(KEY, 3)
-    value = jax.random.normal(kv, (*lead, 1))
-    advantage = jax.random.normal(ka, (*lead, 4))
-    g = jax.random.normal(kg, (*lead, 4))
+    value = flat_draw(jax.random.normal, kv, (*lead, 1))
+    advantage = flat_draw(jax.random.normal, ka, (*lead, 4))
+    g = flat_draw(jax.random.normal, kg, (*lead, 4))
 
     def reference(v, a):
         return v + a - jnp.mean(a, axis=-1, keepdims=True)

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import flat_draw
 
 from jaxplan.agents import networks
 from jaxplan.agents.networks import ValueIterationNetwork, make_network, reference_value_iteration
@@ -15,7 +16,7 @@ KEY = jax.random.key(0)
 
 def _inputs(seed, shape):
     k1, k2 = jax.random.split(jax.random.key(seed))
-    from_r = jax.random.normal(k1, shape)
+    from_r = flat_draw(jax.random.normal, k1, shape)
     weights = 0.9 * jax.nn.softmax(jax.random.normal(k2, (9, shape[-1])), axis=0)
     return from_r, weights
 
@@ -30,7 +31,7 @@ def test_fused_steps_equal_the_plain_steps_in_value_and_gradient(shape, iteratio
         rtol=1e-5,
         atol=1e-6,
     )
-    probe = jax.random.normal(jax.random.key(7), shape)
+    probe = flat_draw(jax.random.normal, jax.random.key(7), shape)
 
     def loss(fn):
         return lambda r, w: jnp.sum(jnp.sin(fn(r, w, iterations)) * probe)
@@ -86,7 +87,7 @@ def test_fused_steps_reject_bad_input():
 
 
 def _grid_obs(key, n, shape):
-    layout = jax.random.bernoulli(key, 0.3, (n, *shape, 3)).astype(jnp.float32)
+    layout = flat_draw(jax.random.bernoulli, key, (n, *shape, 3), 0.3).astype(jnp.float32)
     return jnp.concatenate([layout, jnp.zeros((n, *shape, 1))], axis=-1)
 
 

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import flat_draw
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -76,7 +77,7 @@ def test_propagation_stays_in_the_unit_interval_and_never_decreases():
 
 
 def _grid_obs(key, n, shape):
-    layout = jax.random.bernoulli(key, 0.3, (n, *shape, 3)).astype(jnp.float32)
+    layout = flat_draw(jax.random.bernoulli, key, (n, *shape, 3), 0.3).astype(jnp.float32)
     agent = jax.nn.one_hot(jax.random.randint(jax.random.key(9), (n,), 0, shape[0] * shape[1]), shape[0] * shape[1])
     return jnp.concatenate([layout, agent.reshape(n, *shape, 1)], axis=-1)
 
@@ -229,14 +230,15 @@ def test_q_pair_is_two_calls_and_parameters_fit_every_size(dueling):
     net = make_network("mvprop", (8,), dueling, "default", obs_rank=3)
     assert isinstance(net, ValuePropagationNetwork)
     small, large = _grid_obs(KEY, 4, (5, 5)), _grid_obs(jax.random.key(2), 4, (9, 7))
-    params = net.init(jax.random.key(3), small[:1])
-    assert jax.tree.map(jnp.shape, params) == jax.tree.map(jnp.shape, net.init(jax.random.key(3), large[:1]))
+    params = jax.jit(net.init)(jax.random.key(3), small[:1])
+    shapes = jax.eval_shape(net.init, jax.random.key(3), large[:1])  # the same parameters at another size
+    assert jax.tree.map(jnp.shape, params) == jax.tree.map(jnp.shape, shapes)
     other = jnp.concatenate([large[..., :3], jnp.roll(large[..., 3:], 1, axis=1)], -1)
     pair = jax.jit(lambda p: networks.q_pair(net, p, large, other))(params)
     two = jax.jit(lambda p: (net.apply(p, large), net.apply(p, other)))(params)
     for got, want in zip(pair, two, strict=True):
         np.testing.assert_array_equal(got, want)
-    grads = jax.grad(lambda p: jnp.sum(net.apply(p, large) ** 2))(params)
+    grads = jax.jit(jax.grad(lambda p: jnp.sum(net.apply(p, large) ** 2)))(params)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
     if dueling:
         assert "value_hidden_0" in params["params"]

@@ -89,13 +89,18 @@ def leak_check(config, dist, test: MapSet, n_train: int = LEAK_CHECK_MAPS, seed:
     """Draw ``n_train`` training maps with the trainer's generator and compare with the test set;
     the same for the trainer's validation maps (scored every row; what ``keep_best`` chooses by)."""
     train = MapSet.from_params(draw_training_maps(config, dist, n_train, seed))
-    validation = MapSet.from_params(validation_maps(config, dist))
+    return leak_report(train, MapSet.from_params(validation_maps(config, dist)), test)
+
+
+def leak_report(train: MapSet, validation: MapSet, test: MapSet) -> dict:
+    """``leak_check``'s figures for maps already drawn: how many training and validation maps
+    are also test maps, and the share of each set's (start, goal) pairs that are reserved."""
     test_keys = set(test.map_keys())
     train_keys = train.map_keys()
     return {
         "validation_maps": len(validation),
         "validation_coinciding": sum(k in test_keys for k in validation.map_keys()),
-        "train_maps_drawn": int(n_train),
+        "train_maps_drawn": len(train),
         "distinct_train_maps": len(set(train_keys)),
         "test_maps": len(test),
         "distinct_test_maps": len(test_keys),
