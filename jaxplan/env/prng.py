@@ -1,12 +1,11 @@
 """``jax.random`` draws whose compile time does not grow with the number of ``vmap``s around them.
 
 Under ``vmap`` a draw's threefry runs over the whole batched shape, and XLA:CPU's compile time
-grows steeply with that shape's rank: three draws of a 64-cell map under ``vmap(vmap(...))``
-(maps x rejection tries) compile in about 15 s, the same draws over the flattened batch in about
-0.5 s (2026-12-22, ``docs/results/2026-12-22-quick-to-trust.md``). ``per_key`` turns a function
-of one key into one whose ``vmap``s, however deeply nested, run as a single ``vmap`` over the
-flattened batch; the values are the same bit for bit (threefry is elementwise in its keys and
-counters). ``split``, ``uniform`` and ``randint`` are ``jax.random``'s, drawn that way.
+grows steeply with that shape's rank (seconds per draw site at rank 3-4; the figures are in
+``docs/results/2026-12-22-quick-to-trust.md``). ``per_key`` turns a function of one key into one
+whose ``vmap``s, however deeply nested, run as a single ``vmap`` over the flattened batch; the
+values are the same bit for bit (threefry is elementwise in its keys and counters). ``split``,
+``uniform`` and ``randint`` are ``jax.random``'s, drawn that way.
 """
 
 from __future__ import annotations
