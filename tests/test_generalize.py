@@ -99,6 +99,13 @@ def make_params_like(cells, start, goal):
 # --------------------------------------------------------------------------- the held-out maps
 
 
+def _leak_report(cfg, train_maps, ts):
+    """``heldout.leak_check``'s figures for training maps the test drew itself (leak_check's own
+    draw is the same generator program; it runs end to end in the quick generalize run)."""
+    validation = MapSet.from_params(H.validation_maps(cfg, S.training_distribution(cfg)))
+    return H.leak_report(MapSet.from_params(train_maps), validation, ts)
+
+
 @pytest.mark.parametrize(
     "shape", [(5, 5), (8, 8), *(pytest.param(s, marks=pytest.mark.slow) for s in ((16, 16), (24, 24)))]
 )
@@ -125,9 +132,7 @@ def test_heldout_maps_never_appear_in_training(shape):
     # Same distribution otherwise: wall shares agree.
     assert abs((ts.cells == 1).mean() - (tr_cells == 1).mean()) < 0.02
 
-    # leak_check's figures on these maps (its own draw is the same program: covered end to end)
-    validation = MapSet.from_params(H.validation_maps(cfg, S.training_distribution(cfg)))
-    leak = H.leak_report(MapSet.from_params(train_maps), validation, ts)
+    leak = _leak_report(cfg, train_maps, ts)
     assert leak["coinciding_maps"] == 0 and leak["train_maps_drawn"] == 20_000
     assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
 
@@ -148,8 +153,7 @@ def test_heldout_maps_never_appear_in_a_training_stream_of_mixed_sizes():
     rows = (cells != C.WALL).any(axis=2).sum(axis=1)
     cols = (cells != C.WALL).any(axis=1).sum(axis=1)
     assert rows.max() == 8 and cols.max() == 8 and (rows <= 5).mean() > 0.2 and (cols <= 5).mean() > 0.2
-    validation = MapSet.from_params(H.validation_maps(cfg, S.training_distribution(cfg)))
-    leak = H.leak_report(MapSet.from_params(train_maps), validation, ts)
+    leak = _leak_report(cfg, train_maps, ts)
     assert leak["coinciding_maps"] == 0 and leak["train_pairs_reserved"] == 0.0
 
 
