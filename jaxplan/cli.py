@@ -126,13 +126,17 @@ def cmd_train(args) -> int:
     seed = 0 if seed is None else seed
 
     from jaxplan.training import checkpoint, runtime
-    from jaxplan.training.driver import train
+    from jaxplan.training.driver import check_fits, train
     from jaxplan.training.loggers import CSVLogger, ProgressLogger, TensorBoardLogger
     from jaxplan.training.outcome import NEVER, SolvedStop, diverged_rows
 
     try:  # before JAX starts: one XLA CPU device per core shards the seeds; compiles are kept on disk
         runtime.setup_jax(args.devices, args.cache_dir, not args.no_cache)
     except ValueError as e:  # a bad $JAXPLAN_CPU_DEVICES
+        raise CLIError(str(e)) from None
+    try:
+        check_fits(config, seeds)
+    except ValueError as e:
         raise CLIError(str(e)) from None
     spec = checkpoint.run_spec(config, seeds, seed)
     out = args.out or str(Path("runs") / f"{config.algorithm}-{_map_label(config)}-{checkpoint.spec_hash(spec)[:8]}")
@@ -241,13 +245,13 @@ EVALUATION_COLUMNS = (  # (Evaluation field, title, width)
 def cmd_evaluate(args) -> int:
     import numpy as np
 
-    from jaxplan.env import make_params
+    from jaxplan.env import make_params, read_map_spec
     from jaxplan.training import checkpoint, evaluation
 
     try:
         run = checkpoint.load_run(args.model)
         config, state = run.config, run.state
-        env_params = None if args.map is None else make_params(args.map, config.max_steps)
+        env_params = None if args.map is None else make_params(read_map_spec(args.map), config.max_steps)
         ev, _ = evaluation.evaluate(config, state, env_params)
     except ValueError as e:
         raise CLIError(str(e)) from None
@@ -333,13 +337,14 @@ def cmd_presets(args) -> int:
 
 
 def _scene(args):
+    from jaxplan.env import read_map_spec
     from jaxplan.report import render
 
     if args.model is not None:
         if args.policy is not None:
             raise ValueError("--policy: only without --model; rule: a model shows its own greedy policy")
-        return render.scene_for_model(args.model, args.seed_index, args.map)
-    return render.scene_for_policy(args.map or "paper-5x5", args.policy or "optimal", args.discount)
+        return render.scene_for_model(args.model, args.seed_index, args.map and read_map_spec(args.map))
+    return render.scene_for_policy(read_map_spec(args.map or "paper-5x5"), args.policy or "optimal", args.discount)
 
 
 def cmd_render(args) -> int:

@@ -34,8 +34,8 @@ from jaxplan.budget import fit_total_steps as fit_total_steps  # re-exported: th
 from jaxplan.budget import map_budget
 from jaxplan.env import check_settings
 from jaxplan.env.gridworld import settings_problems
-from jaxplan.env.maps import format_problems
-from jaxplan.env.random_maps import distribution_problems, random_map_min_shape, random_map_shape
+from jaxplan.env.maps import format_problems, read_map_spec
+from jaxplan.env.random_maps import density_problems, distribution_problems, random_map_min_shape, random_map_shape
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")  # the paper's four learners
 ALGORITHMS = (*DQN_ALGORITHMS, "tabular")
@@ -47,6 +47,11 @@ PLANNING_NETWORKS = ("vin", "mvprop")
 LOSSES = ("mse", "huber")
 OPTIMIZERS = ("adam", "rmsprop", "sgd")
 INITS = ("default", "tutorial")
+
+
+# The largest count a run may have (env steps, buffer slots, widths, ...): the compiled program
+# counts in int32.
+MAX_COUNT = 2**31 - 1
 
 
 @struct.dataclass
@@ -131,8 +136,9 @@ class Config:
 
         def positive_int(field):
             value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                p.append(f"{field}: {value!r}; rule: a positive integer")
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= MAX_COUNT:
+                fix = f"{field}={_DEFAULTS[field]}"
+                p.append(f"{field}: {value!r}; rule: a positive integer up to {MAX_COUNT} (int32); fix: e.g. {fix}")
                 return False
             return True
 
@@ -164,45 +170,67 @@ class Config:
                 " constant); fix: e.g. lr_decay_to=0.1"
             )
         if not real("discount") or not 0.0 <= self.discount <= 1.0:
-            p.append(f"discount: {self.discount!r}; rule: 0 <= discount <= 1")
+            p.append(f"discount: {self.discount!r}; rule: 0 <= discount <= 1; fix: e.g. discount=0.9")
         for field in ("eps_start", "eps_end"):
             if not real(field) or not 0.0 <= getattr(self, field) <= 1.0:
-                p.append(f"{field}: {getattr(self, field)!r}; rule: an epsilon in [0, 1]")
+                p.append(f"{field}: {getattr(self, field)!r}; rule: an epsilon in [0, 1]; fix: e.g. {field}=0.1")
         if real("eps_start") and real("eps_end") and self.eps_end > self.eps_start:
             p.append(
                 f"eps_end: {self.eps_end!r} > eps_start {self.eps_start!r}; rule: the epsilon schedule"
-                " must not rise; fix: set eps_end <= eps_start"
+                f" must not rise; fix: eps_end={self.eps_start}"
             )
         if not real("tau") or not 0.0 < self.tau <= 1.0:
-            p.append(f"tau: {self.tau!r}; rule: 0 < tau <= 1 (1 is a hard copy)")
+            p.append(f"tau: {self.tau!r}; rule: 0 < tau <= 1 (1 is a hard copy); fix: e.g. tau=1.0")
         if not real("max_grad_norm") or self.max_grad_norm < 0:
-            p.append(f"max_grad_norm: {self.max_grad_norm!r}; rule: >= 0 (0 disables clipping)")
+            p.append(
+                f"max_grad_norm: {self.max_grad_norm!r}; rule: a finite norm >= 0 (0 disables clipping);"
+                " fix: e.g. max_grad_norm=10"
+            )
         if not isinstance(self.hidden, tuple) or not all(
-            isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in self.hidden
+            isinstance(h, int) and not isinstance(h, bool) and 0 < h <= MAX_COUNT for h in self.hidden
         ):
-            p.append(f"hidden: {self.hidden!r}; rule: a tuple of positive integer widths, e.g. (64, 64)")
+            p.append(
+                f"hidden: {self.hidden!r}; rule: a tuple of positive integer widths up to {MAX_COUNT};"
+                " fix: e.g. hidden=64,64"
+            )
         if ints_ok:
             if self.batch_size > self.buffer_size:
                 p.append(
                     f"batch_size: {self.batch_size} > buffer_size {self.buffer_size}; rule: a batch fits in"
-                    " the buffer; fix: raise buffer_size or lower batch_size"
+                    f" the buffer; fix: batch_size={self.buffer_size} (or a larger buffer_size)"
                 )
             if self.learning_starts < self.batch_size:
                 p.append(
                     f"learning_starts: {self.learning_starts} < batch_size {self.batch_size}; rule: the buffer"
-                    " holds a batch before the first update; fix: learning_starts >= batch_size"
+                    " holds a batch before the first update; fix: "
+                    + (  # a prefill of one batch must leave room for a metrics row in int32
+                        f"learning_starts={self.batch_size}"
+                        if self.batch_size + self.log_every <= MAX_COUNT
+                        else f"batch_size={_DEFAULTS['batch_size']}"
+                    )
                 )
             if self.log_every % self.train_freq:
+                whole = -(-self.log_every // self.train_freq) * self.train_freq
+                divisor = math.gcd(self.log_every, self.train_freq)
+                fix = f"log_every={whole}" if whole <= MAX_COUNT // 2 else f"train_freq={divisor}"
                 p.append(
                     f"log_every: {self.log_every} is not a multiple of train_freq {self.train_freq};"
-                    " rule: a metrics row covers whole update cycles"
+                    f" rule: a metrics row covers whole update cycles; fix: {fix}"
                 )
             learn = self.total_steps - self.learning_starts
-            if learn < self.log_every or learn % self.log_every:
+            if self.learning_starts + self.log_every > MAX_COUNT:  # no total_steps can hold both
+                over = "log_every" if self.log_every > MAX_COUNT // 2 else "learning_starts"
+                p.append(
+                    f"{over}: learning_starts {self.learning_starts} + log_every {self.log_every} > {MAX_COUNT};"
+                    f" rule: the prefill and one metrics row fit int32; fix: {over}={_DEFAULTS[over]}"
+                )
+            elif learn < self.log_every or learn % self.log_every:
+                rows = max(1, round(learn / self.log_every))
+                rows = min(rows, (MAX_COUNT - self.learning_starts) // self.log_every)  # fits int32
                 p.append(
                     f"total_steps: {self.total_steps} - learning_starts {self.learning_starts} = {learn};"
                     f" rule: a positive multiple of log_every ({self.log_every});"
-                    f" fix: total_steps={self.learning_starts + max(1, round(learn / self.log_every)) * self.log_every}"
+                    f" fix: total_steps={self.learning_starts + rows * self.log_every}"
                 )
         if self.algorithm == "tabular" and (self.network != "table" or self.obs_mode != "onehot"):
             p.append(
@@ -219,16 +247,12 @@ class Config:
             p.append("exploring_starts: true on random maps; rule: fixed maps only (their starts vary already)")
         if not isinstance(self.keep_best, bool):
             p.append(f"keep_best: {self.keep_best!r}; rule: true or false")
+        positive_int("num_eval_maps")  # used on random maps only; a value no run could use is refused anywhere
         if self.random_maps:
             p.extend(distribution_problems(self.map, self.wall_density, self.hazard_density))
             p.extend(settings_problems(self.max_steps, self.obs_mode))
-            if (
-                isinstance(self.num_eval_maps, bool)
-                or not isinstance(self.num_eval_maps, int)
-                or self.num_eval_maps < 1
-            ):
-                p.append(f"num_eval_maps: {self.num_eval_maps!r}; rule: a positive integer")
         else:
+            p.extend(density_problems(self.wall_density, self.hazard_density))  # unused here, still checked
             _, env_problems = check_settings(self.map, self.max_steps, self.obs_mode)
             p.extend(env_problems)
         return p
@@ -319,6 +343,9 @@ class Config:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         return d
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}  # the suggested fixes' values
 
 
 def field_names() -> tuple[str, ...]:
@@ -577,14 +604,21 @@ def build(
 ) -> Config:
     """A ``Config`` from what a user gives: the preset (default ``default``) for the algorithm
     (default the file's, else ``double_dueling``), then the fields of ``config_file`` (JSON or
-    TOML, or a run's ``config.json``), then ``map_name``, then the ``KEY=VALUE`` items of ``sets``."""
+    TOML, or a run's ``config.json``), then ``map_name``, then the ``KEY=VALUE`` items of ``sets``.
+    A map that names a file (``env.maps.read_map_spec``) is that file's ASCII text; in a config
+    file, relative to the file's folder."""
     data = read_table(config_file, "config") if config_file else {}
     if isinstance(data.get("config"), dict):  # a run's config.json
         data = data["config"]
     fields = {key: coerce(key, value) for key, value in data.items()}
+    if "map" in fields:  # a map file named in a config file: relative to that file's folder
+        fields["map"] = read_map_spec(fields["map"], base=Path(config_file).parent)  # type: ignore[arg-type]
     file_algorithm = fields.pop("algorithm", None)
     if map_name is not None:
-        fields["map"] = map_name
-    fields.update(parse_sets(sets or []))
+        fields["map"] = read_map_spec(map_name)
+    sets_fields = parse_sets(sets or [])
+    if "map" in sets_fields:
+        sets_fields["map"] = read_map_spec(sets_fields["map"])
+    fields.update(sets_fields)
     algorithm = fields.pop("algorithm", None) or algorithm or file_algorithm or "double_dueling"
     return preset(algorithm, preset_name or "default", **fields)

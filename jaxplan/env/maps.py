@@ -13,7 +13,9 @@ written as indented triple-quoted strings.
 from __future__ import annotations
 
 import dataclasses
+import os
 import textwrap
+from pathlib import Path
 
 import numpy as np
 
@@ -255,6 +257,11 @@ def check_map(map_or_name: str | GridMap) -> tuple[GridMap | None, list[str]]:
         return (None if problems else map_or_name), problems
     if is_preset(map_or_name):
         return parse(PRESETS[map_or_name], name=map_or_name), []
+    if isinstance(map_or_name, str) and _names_a_file(map_or_name):
+        return None, [
+            f"map: {map_or_name!r} names a file; rule: a map here is a preset name or ASCII text;"
+            f" fix: pass the file's text (maps.read_map_spec({map_or_name!r})), or jaxplan train -m FILE"
+        ]
     if (
         isinstance(map_or_name, str)
         and map_or_name.strip()  # a blank string is an empty map, reported as such below
@@ -262,11 +269,49 @@ def check_map(map_or_name: str | GridMap) -> tuple[GridMap | None, list[str]]:
         and not set(map_or_name) & set("SG")
     ):
         return None, [
-            f"map: {map_or_name!r} is not a preset; rule: one of {', '.join(PRESETS)} or an ASCII map"
-            " with 'S' and 'G'; fix: pick a preset or pass the ASCII text"
+            f"map: {map_or_name!r} is not a preset; rule: one of {', '.join(PRESETS)}, an ASCII map"
+            " with 'S' and 'G', or (from the command line or a config file) an ASCII map file;"
+            " fix: pick a preset or pass the ASCII text"
         ]
     problems = map_problems(map_or_name)
     return (None if problems else parse(map_or_name)), problems
+
+
+MAP_FILE_SUFFIXES = (".txt", ".map")  # a one-line map spec ending so is a file, as is one with a path separator
+
+
+def _names_a_file(spec: str) -> bool:
+    """Whether a one-line map spec is a path rather than a name or ASCII text: an existing file,
+    a separator in it, or a ``MAP_FILE_SUFFIXES`` suffix (preset names never are)."""
+    text = spec.strip()
+    if not text or "\n" in text or is_preset(text):
+        return False
+    return os.path.isfile(text) or "/" in text or os.sep in text or text.lower().endswith(MAP_FILE_SUFFIXES)
+
+
+def read_map_spec(spec: str, base: str | os.PathLike | None = None) -> str:
+    """A map as a config holds it: a spec naming a file (an existing file, a path with a separator,
+    or a ``.txt`` / ``.map`` name; relative paths from ``base``, default the working folder) gives
+    that file's ASCII text; any other spec (a preset, ``random-HxW``, ASCII text) comes back as it
+    is. A missing or unreadable file is a one-line ``ValueError`` naming it."""
+    if not isinstance(spec, str) or not _names_a_file(spec):
+        return spec
+    path = Path(spec.strip()).expanduser()
+    if base is not None and not path.is_absolute():
+        path = Path(base) / path
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(
+            f"map: {str(path)!r}: no such file; rule: a map file holds an ASCII map (S start, G goal, . free,"
+            " # wall, X hazard); fix: check the path, or pass a preset name (jaxplan presets)"
+        ) from None
+    except (OSError, UnicodeDecodeError) as e:
+        why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise ValueError(f"map: {str(path)!r} cannot be read ({why}); rule: a readable text file") from None
+    if not text.strip():
+        raise ValueError(f"map: {str(path)!r} is empty; rule: an ASCII map with 'S' and 'G'; fix: e.g. 'S.G'")
+    return text
 
 
 def get_map(map_or_name: str | GridMap) -> GridMap:

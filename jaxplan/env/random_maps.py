@@ -82,11 +82,20 @@ def distribution_problems(name: str, wall_density, hazard_density) -> list[str]:
                 f"map: minimum size {min_h}x{min_w} has fewer than 2 cells; rule: room for a start and a goal;"
                 f" fix: e.g. {fix!r}"
             )
+    return problems + density_problems(wall_density, hazard_density, check_sum=not problems)
+
+
+def density_problems(wall_density, hazard_density, check_sum: bool = True) -> list[str]:
+    """Problems of the two densities: each a probability in [0, 1), their sum below 1."""
+    problems = []
     for field, value in (("wall_density", wall_density), ("hazard_density", hazard_density)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value < 1.0:
-            problems.append(f"{field}: {value!r}; rule: a probability in [0, 1)")
-    if not problems and wall_density + hazard_density >= 1.0:
-        problems.append(f"wall_density: {wall_density} + hazard_density {hazard_density} >= 1; rule: their sum is < 1")
+            problems.append(f"{field}: {value!r}; rule: a probability in [0, 1); fix: e.g. {field}=0.1")
+    if check_sum and not problems and wall_density + hazard_density >= 1.0:
+        problems.append(
+            f"wall_density: {wall_density} + hazard_density {hazard_density} >= 1; rule: their sum is < 1;"
+            " fix: wall_density=0.2"
+        )
     return problems
 
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from jaxplan import planning
 from jaxplan.config import fit_total_steps, preset
-from jaxplan.env import get_map, make_params
+from jaxplan.env import get_map, make_params, read_map_spec
 from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import (
     Parser,
@@ -144,13 +144,6 @@ def build_parser() -> Parser:
 
 
 # --------------------------------------------------------------------------- the plan
-
-
-def _map_arg(text: str) -> str:
-    """A map preset name or ASCII map; a path to an existing file means its contents."""
-    if "\n" not in text and os.path.isfile(text):
-        return Path(text).read_text()
-    return text
 
 
 def fit_steps(config, steps: int, log_every: int, who: str):
@@ -449,7 +442,10 @@ def _main(args, argv) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {args.out} exists and is not a folder")
-    args.map = _map_arg(args.map)
+    try:
+        args.map = read_map_spec(args.map)
+    except ValueError as e:
+        raise UsageError(f"--{e}") from None
     seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)
     configs, notes = build_configs(args)  # every config validated before JAX starts
     # Several CPU devices, one per worker thread (no effect on accelerators); if the backend is

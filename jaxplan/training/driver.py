@@ -41,10 +41,12 @@ import numpy as np
 
 from jaxplan import planning
 from jaxplan.config import Config, HyperParams
+from jaxplan.errors import UsageError
 from jaxplan.training import checkpoint as ckpt
 from jaxplan.training import loop, outcome
 from jaxplan.training.exported import stored_program
 from jaxplan.training.loggers import Chunk, CSVLogger, Logger
+from jaxplan.training.memory import memory_problems
 from jaxplan.training.outcome import SolvedStop
 from jaxplan.training.state import Metrics, TrainResult
 
@@ -111,6 +113,15 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
     key = (config.static_key(), what, rows, tuple(d.id for d in devices), repr(options))
     return stored_program(key, build, devices, options)
+
+
+def check_fits(config: Config, seeds: int, devices: int | Sequence | None = None) -> None:
+    """A ``UsageError`` when ``seeds`` runs of ``config`` (padded to whole lanes of ``devices``, as
+    ``resolve_devices`` reads it) cannot fit in the devices' memory (``memory.memory_problems``)."""
+    devices = resolve_devices(devices)[:seeds] if devices is None else resolve_devices(devices)
+    problems = memory_problems(config, -(-seeds // len(devices)) * len(devices), devices)
+    if problems:
+        raise UsageError(problems[0])
 
 
 def default_chunk_rows(num_rows: int, chunks: int = DEFAULT_CHUNKS) -> int:
@@ -215,6 +226,7 @@ def train(
         chunk_rows = min(_positive_int("chunk_rows", chunk_rows), config.num_rows)
     if stop is not None and not isinstance(stop, SolvedStop):
         raise ValueError(f"stop: {stop!r}; rule: a jaxplan.training.outcome.SolvedStop or None")
+    check_fits(config, seeds, devices)  # before any folder is made or anything compiles
     out = Path(out_dir) if out_dir is not None else None
     spec = ckpt.run_spec(config, seeds, seed, hparams, env_params)
     if out is not None:
