@@ -4,7 +4,11 @@
 from the learners; the trainer API below is loaded lazily on first use.
 """
 
-__version__ = "0.1.0"
+from jaxplan import moved
+
+__version__ = "0.2.0"
+
+moved.install()  # modules moved since 0.1.0 still import under their old paths, with a warning
 
 _LAZY = {
     "Config": "jaxplan.config",
@@ -25,4 +29,4 @@ def __getattr__(name):
 
         module, attr = _LAZY[name] if isinstance(_LAZY[name], tuple) else (_LAZY[name], name)
         return getattr(importlib.import_module(module), attr)
-    raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")
+    return moved.moved_name(__name__, name)

@@ -37,6 +37,29 @@ from jaxplan.env.gridworld import settings_problems
 from jaxplan.env.maps import format_problems, read_map_spec
 from jaxplan.env.random_maps import density_problems, distribution_problems, random_map_min_shape, random_map_shape
 
+__all__ = [
+    "ALGORITHMS",
+    "ALIASES",
+    "DQN_ALGORITHMS",
+    "INITS",
+    "LOSSES",
+    "MAX_COUNT",
+    "NETWORKS",
+    "OPTIMIZERS",
+    "PLANNING_NETWORKS",
+    "PRESETS",
+    "Config",
+    "HyperParams",
+    "build",
+    "check_field",
+    "coerce",
+    "field_names",
+    "fit_total_steps",
+    "parse_sets",
+    "preset",
+    "read_table",
+]
+
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")  # the paper's four learners
 ALGORITHMS = (*DQN_ALGORITHMS, "tabular")
 ALIASES = {"improved": "double_dueling", "ddqn": "double", "q_table": "tabular"}

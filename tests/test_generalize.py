@@ -1,4 +1,4 @@
-"""jaxplan.generalize: the training map stream, the held-out maps, learning that transfers to them,
+"""jaxplan.experiments.generalize: the training map stream, the held-out maps, learning that transfers to them,
 and experiments/generalize.py end to end."""
 
 import json

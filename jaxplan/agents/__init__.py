@@ -34,3 +34,9 @@ __all__ = [
     "uniform_index",
     "unit_uniform",
 ]
+
+
+def __getattr__(name):  # names that moved out of this package since 0.1.0 (jaxplan.moved)
+    from jaxplan import moved
+
+    return moved.moved_name(__name__, name)

@@ -41,7 +41,7 @@ What it does, per map size:
    does), scored on the held-out 5x5 maps (its observation exists only on 5x5); and a uniform
    random policy (walks under the env's time limit and under the greedy walk's H*W limit).
 5. Aggregates: per seed the rate over maps, then the mean over seeds with a 95% percentile
-   bootstrap interval (``jaxplan.stats``); the same split by BFS length (difficulty buckets).
+   bootstrap interval (``jaxplan.report.stats``); the same split by BFS length (difficulty buckets).
 6. Size generalization: every trained network, with the same parameters, scored on the
    held-out maps of every other size, trained (``--sizes``) or only scored (``--eval-sizes``,
    e.g. ``16x16,24x24``; held-out sets and leak checks as above). The value iteration network

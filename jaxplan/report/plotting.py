@@ -2,7 +2,7 @@
 
 Each ``figure_*`` function takes plain numpy arrays, writes one PNG of a fixed pixel size
 (``pixel_size(kind)``: ``FIGSIZES[kind]`` inches at ``DPI``) and returns its path. Curves
-are the mean across seeds with a 95% percentile-bootstrap band (``jaxplan.stats``).
+are the mean across seeds with a 95% percentile-bootstrap band (``jaxplan.report.stats``).
 
 Figures, keyed to the paper ("Research on Virtual Path Planning Based on Improved DQN"):
 ``map`` (Fig. 4, the environment), ``paths`` (Figs. 5-6, the learned greedy path),

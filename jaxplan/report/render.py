@@ -7,7 +7,7 @@ squares for hazards, a yellow circle for the goal; walls are dark grey.
 Two layers, so the map can be drawn without matplotlib:
 
 - ``frame_rgb`` builds an RGB ``uint8`` frame in plain numpy (agent, trail, progress strip);
-  the GIF writer (Pillow) and the Tk viewer (``jaxplan.viewer``) both show these frames.
+  the GIF writer (Pillow) and the Tk viewer (``jaxplan.report.viewer``) both show these frames.
 - ``draw_map`` draws a map, a Q heat map (max_a Q per cell, with a colorbar), arrows of
   argmax_a Q and a path on a matplotlib ``Axes``; ``render_map_png`` saves it with the Agg
   backend (``matplotlib.figure.Figure``, never ``pyplot``).

@@ -3,7 +3,7 @@ driver (``driver.train``: pads and shards seeds, chunks, checkpoints, logs, eval
 checkpoints, loggers, devices and the multi-process runner."""
 
 from jaxplan.training import programs
-from jaxplan.training.driver import train
+from jaxplan.training.driver import check_fits, train
 from jaxplan.training.evaluation import evaluate, evaluate_on_maps, evaluate_result
 from jaxplan.training.loggers import Chunk, CSVLogger, ProgressLogger, TensorBoardLogger
 from jaxplan.training.loop import (
@@ -37,6 +37,7 @@ __all__ = [
     "TrainState",
     "act",
     "batch_inputs",
+    "check_fits",
     "diverged_rows",
     "evaluate",
     "evaluate_maps",
