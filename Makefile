@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format compare sweep suite bench generalize clean
+.PHONY: venv test test-fast lint format docs docs-serve compare sweep suite bench generalize clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,18 @@ test: $(STAMP)  ## the whole suite, slow learning tests included
 
 test-fast: $(STAMP)  ## the default fast suite
 	$(PY) -m pytest -q -n 2 --dist loadgroup -m "not slow"
+
+DOCS_STAMP := $(VENV)/.installed-docs
+
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install -q -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)  ## the documentation site into site/ (offline; broken links and references fail)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
+docs-serve: $(DOCS_STAMP)  ## the site at http://127.0.0.1:8000, rebuilt on every edit
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs serve
 
 lint: $(STAMP)  ## ruff (lint and format) and mypy over the core
 	$(VENV)/bin/ruff check .
@@ -45,4 +57,4 @@ generalize: $(STAMP)  ## one agent on random maps, scored on held-out maps
 	$(PY) experiments/generalize.py $(ARGS)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis site

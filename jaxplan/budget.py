@@ -21,27 +21,13 @@ def fit_total_steps(steps: int, learning_starts: int, log_every: int) -> int:
     return learning_starts + max(1, round((steps - learning_starts) / log_every)) * log_every
 
 
-# Measured on the map suite (jaxplan.env.suite; its 8 maps per size x 4 seeds (2 on 12x12) at a
-# generous cap, epsilon over 40% of it, the discount and time limit below): the env steps at
-# which the greedy path from the start had been BFS-optimal for 3 metrics rows running, divided
-# by L**2 for the start's BFS length L (moves):
-#
-#   size    L      DQN median / worst     Double+Dueling median / worst   (x L**2 env steps)
-#   5x5     4-7    160 / 312              180 / 312
-#   8x8     7-17   136 / 262              136 / 306 (3 of 32 runs never)
-#   10x10   9-14   160 / 272              160 / 272
-#   12x12   11-23  147 / 243 (1 of 16 never)
-#
-# (measured without exploring starts; with them, on 5x5 and 8x8, the worst cases were lower:
-# 5.5k and 17k env steps against 7k and 59k.)
-# so the budget is BUDGET_PER_MOVE2 * L**2 env steps (above every worst case), rounded up to a
-# tier 25k * 2**k (maps of one shape and tier share one compiled program); epsilon anneals over
-# EPS_DECAY_FRACTION of it. The discount maximises the value gap
-# between the best move and a detour at the farthest free cell, L_far moves from the goal:
-# gamma**(L_far - 1) * (1 - gamma**2) is largest at gamma = sqrt((L_far - 1) / (L_far + 1))
-# (0.95 for maze-10x10, where 8 seeds of DQN measured 8/8 optimal at 0.95, 7/8 at 0.9 and 2/8
-# at 0.99), kept in [0.9, 0.99]. Episodes may last 2 moves per free cell (at least 100).
-# paper-5x5 and tutorial-4x4 get exactly the old fixed budget (25k, gamma 0.9, eps over 10k).
+# The budget is BUDGET_PER_MOVE2 * L**2 env steps for a start L BFS moves from the goal (above every
+# worst case measured on the map suite), rounded up to a tier MIN_BUDGET * 2**k so maps of one shape
+# and tier share a compiled program; epsilon anneals over EPS_DECAY_FRACTION of it; the discount
+# sqrt((L_far - 1) / (L_far + 1)) in [0.9, 0.99] maximises the value gap between the best move and
+# a detour at the farthest free cell; episodes last 2 moves per free cell (at least 100).
+# paper-5x5 and tutorial-4x4 get exactly the old fixed budget. The measurements: docs/decisions.md,
+# "The default preset's budget".
 BUDGET_PER_MOVE2 = 400  # env steps per squared BFS move from the start
 MIN_BUDGET = 25_000  # env steps
 EPS_DECAY_FRACTION = 0.4  # of total_steps
@@ -51,7 +37,7 @@ BUDGET_FIELDS = ("total_steps", "eps_decay_steps", "discount", "max_steps", "log
 
 def map_budget(map_name: Any, learning_starts: int = 1_000) -> dict[str, Any]:
     """The default preset's ``BUDGET_FIELDS`` for a map (preset name, ASCII or ``GridMap``): see
-    the table above. ``{}`` for random maps or an invalid map (validation reports it later)."""
+    the comment above. ``{}`` for random maps or an invalid map (validation reports it later)."""
     if isinstance(map_name, str) and random_map_shape(map_name) is not None:
         return {}
     grid_map, problems = check_map(map_name)

@@ -405,24 +405,9 @@ _PAPER = dict(
     log_every=200,
 )
 
-# What learns reliably here (measured): Adam at 3e-4, Huber, 64x64, epsilon annealed from
-# 1.0, the paper's discount, and one-hot cells instead of the two offset features (on
-# paper-5x5, 16 seeds of DQN: 16/16 optimal with one-hot vs 14-15/16 with offsets at 1e-3
-# and 3-12/16 at 3e-4). Exploring starts (every episode after the first starts at a uniform
-# free cell) make the greedy walk optimal from every free cell, not only from the start:
-# on the suite's 5x5 maps (8 maps x 4 seeds of DQN) the every-cell optimal rate went from
-# 0.87 to 1.00, on its 8x8 maps from 0.87 to 0.98, the rate from the start staying 0.97-1.00.
-# keep_best hands over each seed's best metrics row: on the suite's 8x8 and 10x10 maps (16 seeds,
-# 1,024 runs of the four DQN variants) every run had an optimal greedy path at some row, and the
-# 2-5% that ended non-optimal had lost it later; on its 12x12 maps (16 seeds, 128 runs each of DQN
-# and Double) the kept policy is optimal from the start in 100% of runs against 93.0% for the last
-# row, and from every free cell 99.9 / 100.0% against 96.9 / 97.2% (97.3 / 98.1% when rows were
-# ranked by the start's walk alone; loop.row_score adds the every-cell rate). On 16x16 (4 seeds,
-# 32 runs each of the four DQN variants) the kept policies are optimal from the start in 100% of
-# runs (last row 71.9-90.6%) and from 95.7-98.2% of free cells (last row 86-90%). The rows
-# rank exactly on the user's own map; on random maps they rank by a sample of validation maps,
-# and there it bought nothing (8x8, 4 seeds, 1,000 held-out maps, ranked by the start's walk: DQN
-# 95.9% against 96.0% for the last row, Double 89.8 / 89.9%), so it is off there.
+# What learns reliably here: Adam at 3e-4, Huber, 64x64, epsilon annealed from 1.0, one-hot cells,
+# exploring starts and keep_best on fixed maps. The measurements behind each: docs/decisions.md,
+# "The default preset's learning settings".
 _DEFAULT = dict(
     obs_mode="onehot",
     network="mlp",

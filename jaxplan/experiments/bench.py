@@ -287,7 +287,13 @@ def _matches(name: str, pattern: str) -> bool:
     return name == pattern[:-1] if pattern.endswith("$") else name.startswith(pattern)
 
 
-def main(argv=None) -> int:
+def chosen_workloads(only: list[str] | None) -> list[tuple]:
+    """The ``WORKLOADS`` that ``--only`` names (all of them for ``None`` or an empty list)."""
+    return [w for w in WORKLOADS if not only or any(_matches(w[0], p) for p in only)]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """``make bench``'s flags."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=20_200, help="env steps per seed (default 20200)")
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats; the median is reported")
@@ -296,6 +302,11 @@ def main(argv=None) -> int:
         "--only", nargs="*", default=None, help="workload name prefixes to run (a name ending in $: that workload only)"
     )
     parser.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0:
         parser.error("--steps and --repeats must be positive")
@@ -307,7 +318,7 @@ def main(argv=None) -> int:
         print(json.dumps(out))
         return 0
 
-    chosen = [w for w in WORKLOADS if not args.only or any(_matches(w[0], p) for p in args.only)]
+    chosen = chosen_workloads(args.only)
     if not chosen:
         parser.error(f"--only {args.only} matches no workload; names: {', '.join(w[0] for w in WORKLOADS)}")
     rows = []

@@ -91,7 +91,8 @@ def save_result(result: TrainResult, path: Path) -> None:
         np.savez(tmp, **arrays)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m jaxplan.training.distributed`` flags."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algorithm", default="double_dueling")
     parser.add_argument("--preset", default="paper", choices=["paper", "default"])
@@ -100,7 +101,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=None, help="override total_steps")
     parser.add_argument("--out", default="results/multihost")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         maybe_initialize()  # before anything touches the XLA backend
         overrides = {"map": args.map} | ({"total_steps": args.steps} if args.steps else {})

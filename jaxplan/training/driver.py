@@ -194,9 +194,11 @@ def train(
       seeds: number of runs; run ``i`` uses key ``seed_keys(seed, seeds)[i]`` unless ``keys``
         (``seeds`` typed keys) are given, so a subset of runs can be reproduced (or shared out
         between hosts) exactly.
-      hparams, env_params: single (broadcast to every seed) or batched with a leading axis of
-        size ``seeds``, leaf by leaf; ``env_params`` is a ``MapDistribution`` on random-map
-        configs, else ``EnvParams`` of maps of the config's shape.
+      seed: the base seed of ``seed_keys``.
+      hparams: ``HyperParams``, single (broadcast to every seed) or batched with a leading axis
+        of size ``seeds``, leaf by leaf (default: the config's).
+      env_params: the same for the maps: a ``MapDistribution`` on random-map configs, else
+        ``EnvParams`` of maps of the config's shape (default: the config's map).
       devices: ``None`` for every local device (at most one per seed), a count, or a list of
         devices. Results agree across device counts in their integers; floats may differ in
         their last bits (XLA vectorizes another batch size differently), so a run reproduces
