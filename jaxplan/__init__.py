@@ -12,7 +12,7 @@ moved.install()  # modules moved since 0.1.0 still import under their old paths,
 
 _LAZY = {
     "Config": "jaxplan.config",
-    "preset": "jaxplan.config",
+    "preset": "jaxplan.presets",
     "HyperParams": "jaxplan.config",
     "make_train": "jaxplan.training.loop",
     "train": "jaxplan.training.driver",

@@ -47,8 +47,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_config(algorithm=None, preset_name=None, map_name=None, config_file=None, sets=None):
-    """``jaxplan.config.build`` with its errors as one-line ``CLIError``s."""
-    from jaxplan.config import build
+    """``jaxplan.config_io.build`` with its errors as one-line ``CLIError``s."""
+    from jaxplan.config_io import build
 
     try:
         return build(algorithm, preset_name, map_name, config_file, sets)
@@ -303,9 +303,10 @@ def _column_mean(values) -> str:
 
 
 def cmd_presets(args) -> int:
-    from jaxplan.config import ALGORITHMS, ALIASES, PRESETS, field_names, preset
+    from jaxplan.config import ALGORITHMS, ALIASES, field_names
     from jaxplan.env import PRESETS as MAPS
     from jaxplan.env import get_map
+    from jaxplan.presets import PRESETS, preset
 
     print("maps (--map NAME, or an ASCII map with S, G, . free, # wall, X hazard):")
     for name in MAPS:

@@ -31,17 +31,28 @@ MOVED_MODULES = {
     "jaxplan.stats": "jaxplan.report.stats",
     "jaxplan.viewer": "jaxplan.report.viewer",
     "jaxplan.sweep": "jaxplan.experiments.sweep",
+    "jaxplan.budget": "jaxplan.presets",
     "jaxplan.generalize": "jaxplan.experiments.generalize",
 }
 
 # package -> {old attribute: module that holds it now}
 MOVED_NAMES = {
+    "jaxplan.config": {
+        "PRESETS": "jaxplan.presets",
+        "preset": "jaxplan.presets",
+        "fit_total_steps": "jaxplan.presets",
+        "build": "jaxplan.config_io",
+        "check_field": "jaxplan.config_io",
+        "coerce": "jaxplan.config_io",
+        "parse_sets": "jaxplan.config_io",
+        "read_table": "jaxplan.config_io",
+    },
     "jaxplan.agents": {
         "ALGORITHMS": "jaxplan.config",
-        "PRESETS": "jaxplan.config",
+        "PRESETS": "jaxplan.presets",
         "Config": "jaxplan.config",
         "HyperParams": "jaxplan.config",
-        "preset": "jaxplan.config",
+        "preset": "jaxplan.presets",
     },
 }
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.config import preset
+from jaxplan.presets import preset
 from jaxplan.training.checkpoint import keys_to_data
 
 REPO = Path(__file__).resolve().parents[1]

@@ -77,9 +77,9 @@ def test_numpy_baseline_env_steps_like_gridworld(map_name):
     import jax
     import numpy as np
 
-    from jaxplan.config import preset
     from jaxplan.env import GridWorld, make_params
     from jaxplan.experiments.numpy_dqn import GridNP
+    from jaxplan.presets import preset
 
     config = preset("dqn", "paper", map=map_name, max_steps=30)
     params = make_params(map_name, 30)
@@ -113,8 +113,8 @@ def test_numpy_baseline_gradient_is_jax_grad_of_the_trainers_loss(algorithm):
     import numpy as np
 
     from jaxplan.agents.replay import Transition
-    from jaxplan.config import preset
     from jaxplan.experiments.numpy_dqn import NumpyDQN
+    from jaxplan.presets import preset
     from jaxplan.training import loop
 
     config = preset(algorithm, "paper", map="paper-5x5")
@@ -150,8 +150,8 @@ def test_numpy_baseline_learns_the_tutorial_maze():
     steps (an untrained network's greedy walk almost never does). Which seeds do depends on
     the CPU's float rounding: seeds 0-3 gave 3 of 4 on the CPU this was written on, 2 of 4
     on an AVX2 AMD EPYC (2026-12-17), where seeds 0-7 gave 5 of 8."""
-    from jaxplan.config import preset
     from jaxplan.experiments.numpy_dqn import NumpyDQN
+    from jaxplan.presets import preset
 
     config = preset(
         "dqn", "paper", map="tutorial-4x4", hidden=(64, 64), init="default", eps_start=1.0, eps_end=0.05,
@@ -166,8 +166,8 @@ def test_numpy_baseline_learns_the_tutorial_maze():
 
 
 def test_numpy_baseline_refuses_what_it_does_not_implement():
-    from jaxplan.config import preset
     from jaxplan.experiments.numpy_dqn import NumpyDQN
+    from jaxplan.presets import preset
 
     with pytest.raises(ValueError, match="dueling"):
         NumpyDQN(preset("dueling", "paper", map="paper-5x5"))
@@ -179,8 +179,8 @@ def test_useful_flops_counted_by_hand():
     """2 FLOPs per weight per sample. paper (2 -> 10 -> 4): forward 2 * (2*10 + 10*4) = 120; an
     update every 5 steps on 32 samples: forward, backward (2x) and target = 4 passes, 15,360
     FLOPs, 3,072 per step; plus acting: 3,192. Double adds the online pass on s'."""
-    from jaxplan.config import preset
     from jaxplan.experiments.bench import useful_flops_per_step
+    from jaxplan.presets import preset
 
     assert useful_flops_per_step(preset("dqn", "paper", map="paper-5x5")) == 3192
     assert useful_flops_per_step(preset("double", "paper", map="paper-5x5")) == 120 + 32 * 120 * 5 / 5
@@ -211,8 +211,8 @@ def test_the_generalize_workloads_are_make_generalizes_default_cell():
 
 
 def test_the_improved_workload_is_the_default_preset_of_the_default_algorithm():
-    from jaxplan.config import preset
     from jaxplan.experiments.bench import IMPROVED, bench_config
+    from jaxplan.presets import preset
 
     got = bench_config(IMPROVED, "paper-5x5", total_steps=5000)
     assert got == preset(name="default", map="paper-5x5", total_steps=5000)  # preset()'s default algorithm

@@ -13,7 +13,7 @@ import pytest
 from helpers import TINY_PAPER
 
 from jaxplan.carry import batched_like
-from jaxplan.config import preset
+from jaxplan.presets import preset
 from jaxplan.training import loop
 
 batching = pytest.importorskip("jax._src.interpreters.batching")  # counts the scan rule's passes

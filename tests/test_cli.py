@@ -14,7 +14,7 @@ import pytest
 from helpers import TINY_PAPER_ARGS, subprocess_env
 
 from jaxplan import cli
-from jaxplan.config import parse_sets
+from jaxplan.config_io import parse_sets
 
 pytestmark = pytest.mark.xdist_group("checkpoint")
 
@@ -136,7 +136,7 @@ def test_parse_sets_types_values_by_their_config_field():
 
 
 def test_build_config_layers_preset_file_map_and_sets(tmp_path):
-    from jaxplan.config import preset
+    from jaxplan.presets import preset
 
     spec = tmp_path / "c.json"
     spec.write_text(json.dumps({"algorithm": "double", "lr": 0.002, "hidden": [32], "batch_size": "16"}))

@@ -288,7 +288,7 @@ def test_help_works():
 
 def test_fit_steps_keeps_configs_valid_and_says_so():
     compare = compare_module
-    from jaxplan.config import preset
+    from jaxplan.presets import preset
 
     cfg = preset("dqn", "default")
     same, note = compare.fit_steps(cfg, 25_000, 200, "default/dqn")

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.config import ALGORITHMS, Config, field_names, preset
+from jaxplan.config import ALGORITHMS, Config, field_names
+from jaxplan.presets import preset
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
 
@@ -284,7 +285,7 @@ def test_numpy_scalars_are_accepted_like_python_numbers(changes):
     ],
 )
 def test_coerce_types_text_and_file_values_by_the_field(field, value, expected):
-    from jaxplan.config import coerce
+    from jaxplan.config_io import coerce
 
     got = coerce(field, value)
     assert got == expected and type(got) is type(expected)
@@ -302,7 +303,7 @@ def test_coerce_types_text_and_file_values_by_the_field(field, value, expected):
     ],
 )
 def test_coerce_errors_name_the_field_the_value_and_an_example(field, value, message):
-    from jaxplan.config import coerce
+    from jaxplan.config_io import coerce
 
     with pytest.raises(ValueError) as info:
         coerce(field, value)
@@ -310,7 +311,7 @@ def test_coerce_errors_name_the_field_the_value_and_an_example(field, value, mes
 
 
 def test_build_layers_preset_file_map_and_sets(tmp_path):
-    from jaxplan.config import build
+    from jaxplan.config_io import build
 
     spec = tmp_path / "c.toml"
     spec.write_text('algorithm = "double"\nlr = 0.002\nhidden = [32]\nbatch_size = "16"\n')
@@ -323,7 +324,7 @@ def test_build_layers_preset_file_map_and_sets(tmp_path):
 
 
 def test_read_table_reads_json_and_toml_and_refuses_the_rest(tmp_path):
-    from jaxplan.config import read_table
+    from jaxplan.config_io import read_table
 
     (tmp_path / "a.json").write_text('{"seeds": 2}')
     (tmp_path / "b.toml").write_text("seeds = 3\n")
@@ -343,7 +344,7 @@ def test_read_table_reads_json_and_toml_and_refuses_the_rest(tmp_path):
 
 
 def test_fit_total_steps_keeps_whole_rows_after_the_prefill():
-    from jaxplan.config import fit_total_steps
+    from jaxplan.presets import fit_total_steps
 
     assert fit_total_steps(5_050, 1_000, 200) == 5_000
     assert fit_total_steps(1_001, 1_000, 200) == 1_200  # at least one row
@@ -358,7 +359,7 @@ SNAKE = "S.........\n#########.\n..........\n.#########\n.........G"
 
 
 def test_budget_rule_on_hand_made_maps():
-    from jaxplan.config import map_budget
+    from jaxplan.presets import map_budget
 
     # 400 * 31**2 = 384,400 env steps -> the tier 25k * 2**4 = 400k, rows of 16k after 1k of prefill;
     # gamma = sqrt(30 / 32) = 0.968; 2 * 31 free cells < 100: the time limit stays 100.

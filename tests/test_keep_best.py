@@ -13,7 +13,7 @@ import pytest
 from helpers import assert_bitwise
 
 import jaxplan
-from jaxplan.config import preset
+from jaxplan.presets import preset
 from jaxplan.training import Metrics, loop
 from jaxplan.training.state import Best, Scores
 

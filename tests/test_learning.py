@@ -19,8 +19,8 @@ from helpers import assert_outputs_finite
 
 import jaxplan
 from jaxplan import planning
-from jaxplan.config import preset
 from jaxplan.env import make_params
+from jaxplan.presets import preset
 from jaxplan.training import SolvedStop
 
 pytestmark = pytest.mark.slow

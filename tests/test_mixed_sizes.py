@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxplan.config import Config, preset
+from jaxplan.config import Config
 from jaxplan.env import constants as C
 from jaxplan.env import observation_shape, random_params
 from jaxplan.env.bfs import bfs_distances_host
@@ -30,6 +30,7 @@ from jaxplan.env.random_maps import (
     random_map_min_shape,
     random_map_shape,
 )
+from jaxplan.presets import preset
 from jaxplan.training.sources import map_source
 
 FRAME, LOW = (8, 8), (2, 3)  # the main case: windows of 2..8 rows and 3..8 cols in an 8x8 frame

@@ -8,7 +8,7 @@ import pytest
 from helpers import assert_bitwise
 
 import jaxplan
-from jaxplan.config import preset
+from jaxplan.presets import preset
 from jaxplan.training import Metrics
 from jaxplan.training.checkpoint import CheckpointError
 from jaxplan.training.outcome import (

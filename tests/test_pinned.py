@@ -32,7 +32,8 @@ import pytest
 from helpers import TINY_PAPER, digest
 
 import jaxplan
-from jaxplan.config import Config, preset
+from jaxplan.config import Config
+from jaxplan.presets import preset
 
 REPO = Path(__file__).resolve().parents[1]
 PINNED_JAX = "0.10.2"

@@ -11,7 +11,8 @@ from helpers import TINY_PAPER, assert_bitwise
 
 import jaxplan
 from jaxplan.agents.networks import SMALL_KERNEL_ENTRIES, small_kernels
-from jaxplan.config import Config, preset
+from jaxplan.config import Config
+from jaxplan.presets import preset
 from jaxplan.training import loop, programs
 
 ELEMENTAL = programs.ELEMENTAL_EMITTERS

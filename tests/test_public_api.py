@@ -13,9 +13,10 @@ PUBLIC = {
     "jaxplan": ["Config", "HyperParams", "TrainResult", "__version__", "evaluate", "make_train", "preset", "train"],
     "jaxplan.config": [
         "ALGORITHMS", "ALIASES", "Config", "DQN_ALGORITHMS", "HyperParams", "INITS", "LOSSES", "MAX_COUNT",
-        "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "PRESETS", "build", "check_field", "coerce",
-        "field_names", "fit_total_steps", "parse_sets", "preset", "read_table",
+        "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "field_names",
     ],
+    "jaxplan.presets": ["BUDGET_FIELDS", "PRESETS", "fit_total_steps", "map_budget", "preset"],
+    "jaxplan.config_io": ["build", "check_field", "coerce", "parse_sets", "read_table"],
     "jaxplan.env": [
         "Box", "Discrete", "EnvParams", "EnvState", "GridMap", "GridWorld", "PRESETS", "check_map",
         "check_settings", "constants", "get_map", "make", "make_env_params", "make_params",

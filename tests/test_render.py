@@ -282,8 +282,8 @@ class FakeState(NamedTuple):
 
 def _fake_model(monkeypatch, seeds: int):
     """Make ``load_run`` return an untrained network of ``seeds`` seeds."""
-    from jaxplan.config import preset
     from jaxplan.env import observe
+    from jaxplan.presets import preset
     from jaxplan.training import checkpoint, loop
 
     config = preset("dqn", "default", map="corridor-1x4", hidden=(8,))

@@ -66,8 +66,8 @@ MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 
 def test_default_preset_solves_small_suite_maps_with_nothing_set_but_the_map(tmp_path):
     import csv
 
-    from jaxplan.config import map_budget
     from jaxplan.experiments import sweep
+    from jaxplan.presets import map_budget
 
     eight = [name for name, text in suite.named_maps((8,)).items() if map_budget(text)["total_steps"] <= 50_000]
     maps = ["suite-5x5", *eight]

@@ -17,8 +17,8 @@ from helpers import PER_EPISODE, assert_outputs_finite, bitwise_equal
 
 import jaxplan
 from jaxplan.agents.replay import Transition
-from jaxplan.config import preset
 from jaxplan.env import make_env_params, make_params, observe
+from jaxplan.presets import preset
 from jaxplan.training import loop, make_train, programs, seed_keys
 
 pytestmark = pytest.mark.xdist_group("trainer")

@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxplan import cli
-from jaxplan.config import MAX_COUNT, Config, build, field_names
+from jaxplan.config import MAX_COUNT, Config, field_names
+from jaxplan.config_io import build
 from jaxplan.env import get_map, read_map_spec
 from jaxplan.errors import UsageError
 from jaxplan.training import driver, loop, memory

@@ -34,10 +34,11 @@ import jax
 import numpy as np
 
 from jaxplan.agents.networks import PLAIN_DUELING_ENV, VIN_REFERENCE_ENV
-from jaxplan.config import Config, preset
+from jaxplan.config import Config
 from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
+from jaxplan.presets import preset
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
 from jaxplan.training.exported import NO_EXECUTABLES_ENV

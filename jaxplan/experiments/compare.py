@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxplan import planning
-from jaxplan.config import fit_total_steps, preset
 from jaxplan.env import get_map, make_params, read_map_spec
 from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import (
@@ -52,6 +51,7 @@ from jaxplan.experiments.runner import (
     provenance,
     run_main,
 )
+from jaxplan.presets import fit_total_steps, preset
 from jaxplan.report.compare import (
     ALGORITHMS,
     BASELINE,

@@ -10,10 +10,12 @@ import math
 from pathlib import Path
 from typing import Any
 
-from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLANNING_NETWORKS, coerce, preset
+from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLANNING_NETWORKS
+from jaxplan.config_io import coerce
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
+from jaxplan.presets import preset
 
 PROG = "generalize.py"
 # Part of every cell's identity: bumped when trained results change for the same config (3: the

@@ -22,7 +22,7 @@ for ``--seeds`` seeds. The axes:
   compared on the same maps. The config's ``map`` field (used only for shapes and validation)
   is an open ``H x W`` grid built here by ``open_grid``: ``S`` top-left, ``G`` bottom-right,
   every other cell empty;
-- ``--presets`` (default ``paper,default``): ``jaxplan.config.preset`` names;
+- ``--presets`` (default ``paper,default``): ``jaxplan.presets.preset`` names;
 - ``--grid KEY=V1,V2 ...``: extra axes over any ``Config`` field; every combination is a cell.
   Traced fields (``Config.TRACED`` and ``max_steps``) share one compiled program; other fields
   make one program per value;
@@ -110,12 +110,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.config import ALGORITHMS, ALIASES, PRESETS, Config, fit_total_steps, preset
+from jaxplan.config import ALGORITHMS, ALIASES, Config
 from jaxplan.env import make_params, observation_shape, random_params
 from jaxplan.env.maps import GridMap
 from jaxplan.errors import one_line
 from jaxplan.experiments.runner import CellStore, Progress, identity_hash, provenance, run_main
 from jaxplan.experiments.sweep_spec import MapSpec, SweepError, SweepSpec, parse_args, parse_map
+from jaxplan.presets import PRESETS, fit_total_steps, preset
 from jaxplan.report import sweep as tables
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train

@@ -10,7 +10,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from jaxplan.config import ALGORITHMS, ALIASES, Config, coerce, field_names, read_table
+from jaxplan.config import ALGORITHMS, ALIASES, Config, field_names
+from jaxplan.config_io import coerce, read_table
 from jaxplan.env import constants as C
 from jaxplan.env import suite
 from jaxplan.env.maps import PRESETS as MAP_PRESETS

@@ -27,7 +27,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxplan.config import Config, preset
+from jaxplan.config import Config
+from jaxplan.presets import preset
 from jaxplan.training.checkpoint import keys_to_data
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
