@@ -71,7 +71,6 @@ def result_digests(result) -> dict[str, str]:
 
 
 PAPER = TINY_PAPER
-# The default preset as it was pinned: exploring starts (on in the default preset since) off.
 # The default preset as it was pinned (exploring starts and keep_best came later; both off here).
 DEFAULT = preset(
     "double_dueling",

@@ -29,19 +29,9 @@ PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
 # Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
 # ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
 # both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
-# terms (the forward pass over the inputs, ``dx`` over the outputs, ``dW`` over the batch rows)
-# as that many multiply-adds: no dot, no reduce. Longer contractions stay a matmul (forward,
-# ``dx``) or a broadcast product summed over the batch (``dW``). Measured at 256 seeds on the
-# ``paper`` preset (2 -> 10 -> 4, batch 32: everything unrolled), the whole trainer runs
-# 1.4-1.7x faster than with matmuls and a summed ``dW``; the ``default`` preset (whose only
-# small kernel is its 64 x 4 head) runs as before. A kernel of one output column (a dueling
-# head's value layer) over more than UNROLL_MAX rows takes a dot for ``dW`` instead: the summed
-# product is an (N, I, 1) reduce that XLA:CPU hands to YNNPACK with an inner dimension of 1. In
-# the ``default`` Double + Dueling trainer (batch 64) that reduce took 13.7% of the two XLA threads'
-# time (XLA profile, 32 seeds); with the dot the trainer ran 1.19x as fast at 32 seeds and 1.13x at 64
-# (2026-12-18, both programs in one process, 3 runs alternated, medians), with bitwise the same
-# outputs (``tests/test_pinned.py``'s default-preset cases). For the 64 x 4 head a dot ran no
-# faster and rounded differently, so it keeps the sum.
+# terms as that many multiply-adds: no dot, no reduce. Longer contractions stay a matmul (forward,
+# ``dx``) or a broadcast product summed over the batch (``dW``), except a one-column kernel's
+# ``dW``, which takes a dot (an (N, I, 1) reduce is slow there). Measured: docs/performance.md.
 SMALL_KERNEL_ENTRIES = 256
 UNROLL_MAX = 32
 
@@ -345,11 +335,8 @@ class ValueIterationNetwork(nn.Module):
     num_actions: int = NUM_ACTIONS
     reference: bool = False  # the plain unrolled Bellman steps (``reference_value_iteration``)
     every_cell: bool = False  # Q (..., H, W, 4) with the agent at each cell (the agent channel unread)
-    # Dueling only: the value stream gets hidden layers of its own (see ``_q_heads``). Measured on
-    # random 8x8 maps (dueling, 500k env steps, 2 seeds, 1,000 held-out maps): success 93.8%
-    # (per seed 92.0, 95.5) against 68.2% (62.8, 73.6) with one shared trunk (likely, not measured:
-    # there the value's gradient, from every sample and large as V spans 0.9**d, shapes the
-    # features the advantage needs).
+    # Dueling only: the value stream gets hidden layers of its own (see ``_q_heads``); with one
+    # shared trunk the dueling VIN planned far worse (docs/decisions.md, the planning network's recipe).
     separate_value: bool = True
 
     @nn.compact
@@ -462,21 +449,16 @@ class ValuePropagationNetwork(nn.Module):
     # A direct (linear) path from each cell's own (wall, hazard, goal) to the two logits, its
     # kernel initialised to -cell_prior from walls and hazards to the propagation and +goal_prior
     # from the goal to the goal map (so the goal's logit starts at -8 + 14 = 6: 0.998): the plan
-    # starts close to BFS's and training refines it. Measured (random 8x8, DQN, 4 seeds, 500k env
-    # steps, 1,000 held-out maps; readout without the relative values): no direct path 85.8% (one
-    # seed of four 46.1%: its propagation collapsed to ~0 and never recovered); the path at 0
-    # 98.4% (98.0-99.1), 14+ moves 59.7%; at 6 99.1% (98.2-99.7), 14+ moves 82.3%.
+    # starts close to BFS's and training refines it (without it, some seeds' propagation collapsed
+    # and never recovered: docs/decisions.md, the planning network's recipe).
     cell_prior: float = 6.0
     goal_prior: float = 14.0
     # Q(s, a) = head(features) + plan_scale * v(s'), s' the cell action a leads to (``next_values``):
     # the form of Q = r + gamma * V(s') with V read from the plan, the head fitting the rest (the
     # rewards of hazards, bumps and the goal, all local). Far from the goal the actions' values
     # differ by ~v * (1 - gamma ** 2), under the head's own error; the plan's term keeps that
-    # difference exact. Measured (as above, with the lower goal floor): without it 99.6%, 90.3%,
-    # 88.9 / 65.0%; with the neighbour's value on every move (a wall's for a bump; for dueling less
-    # its mean) 99.8%, 96.0%, 93.0 / 75.9%; with the value of the cell the move leads to 100.0%,
-    # 100%, 97.4 / 84.8% (Dueling 100.0%, 100%, 96.8 / 83.9%). In dueling the term is added to
-    # V + (A - mean A) as it is, a third stream of fixed form.
+    # difference exact (measured against other readouts: docs/decisions.md). In dueling the term
+    # is added to V + (A - mean A) as it is, a third stream of fixed form.
     plan_readout: bool = True
 
     @nn.compact

@@ -58,7 +58,7 @@ written atomically (temporary file, fsync, rename) as soon as it is done; its na
 hash of every setting, so a rerun with the same settings skips it and changed settings train
 anew (old files are left alone and reported as stale). Bad flags: one line on stderr, exit 2.
 The held-out maps and their scoring live in ``jaxplan.experiments.heldout``; the figures and
-summary.md are drawn by ``jaxplan.report.generalize``.
+summary.md are drawn by ``jaxplan.report.generalize`` and ``generalize_figures``.
 """
 
 from __future__ import annotations
@@ -111,6 +111,7 @@ from jaxplan.experiments.runner import (
     run_main,
 )
 from jaxplan.report import generalize as report
+from jaxplan.report import generalize_figures as draw
 from jaxplan.training import evaluation, loop
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
@@ -643,13 +644,13 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
 
 def write_outputs(out: Path, doc: dict, test_sets: dict[str, MapSet]) -> list[Path]:
     """The figures and summary.md (each written atomically)."""
-    figures = [("difficulty.png", report.figure_difficulty), ("heldout.png", report.figure_heldout)]
+    figures = [("difficulty.png", draw.figure_difficulty), ("heldout.png", draw.figure_heldout)]
     if any(e["algorithms"] for e in doc["sizes"].values()):
-        figures.insert(0, ("curves.png", report.figure_curves))
+        figures.insert(0, ("curves.png", draw.figure_curves))
     if len(report.scored_sizes(doc)) > 1:
-        figures.append(("size_generalization.png", report.figure_size_generalization))
+        figures.append(("size_generalization.png", draw.figure_size_generalization))
     outputs = []
-    for name, fn in [*figures, ("gallery.png", lambda path, doc: report.figure_gallery(path, doc, test_sets))]:
+    for name, fn in [*figures, ("gallery.png", lambda path, doc: draw.figure_gallery(path, doc, test_sets))]:
         with atomic_path(out / name) as tmp:
             fn(tmp, doc)
         outputs.append(out / name)

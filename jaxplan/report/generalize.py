@@ -1,17 +1,12 @@
-"""The report of ``make generalize`` (``jaxplan.experiments.generalize``): its figures (curves,
-difficulty, held-out rates, a gallery of held-out maps with the planned paths) and
-``summary.md`` (the verdict against the target, what generalizes and what does not, what
-limited it, measured, and the tables). Everything reads the assembled ``results.json``
-document; the gallery also takes the held-out maps (objects with ``cells``, ``start``,
-``goal`` and ``params()``).
+"""The report of ``make generalize`` (``jaxplan.experiments.generalize``): ``summary.md`` (the
+verdict against the target, what generalizes and what does not, what limited it, measured, and
+the tables) and the labels and picks its figures share (``generalize_figures``). Everything
+reads the assembled ``results.json`` document.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
-
-import numpy as np
 
 from jaxplan.report import plotting
 from jaxplan.training.loggers import clock
@@ -19,15 +14,15 @@ from jaxplan.training.loggers import clock
 # --------------------------------------------------------------------------- labels and picks
 
 
-def _label(alg: str) -> str:
-    return plotting.LABELS.get(alg, alg)
-
-
-def _color(alg: str) -> str:
+def alg_color(alg: str) -> str:
     return plotting.COLORS.get(alg, "tab:purple")
 
 
-def _best_paper(entry: dict) -> tuple[str, dict] | None:
+def alg_label(alg: str) -> str:
+    return plotting.LABELS.get(alg, alg)
+
+
+def best_paper(entry: dict) -> tuple[str, dict] | None:
     paper = entry["baselines"].get("paper_fixed_map") or {}
     if not paper:
         return None
@@ -35,15 +30,15 @@ def _best_paper(entry: dict) -> tuple[str, dict] | None:
     return alg, paper[alg]
 
 
-def _with_baselines(entry: dict) -> list[tuple[str, dict, str, str]]:
+def with_baselines(entry: dict) -> list[tuple[str, dict, str, str]]:
     """(label, summary, color, marker) of every algorithm and baseline of one size."""
-    rows = [(_label(a), s, _color(a), "o") for a, s in entry["algorithms"].items()]
+    rows = [(alg_label(a), s, alg_color(a), "o") for a, s in entry["algorithms"].items()]
     rw = entry["baselines"]["random_walk"]
     rows.append((f"random policy ({rw['env_limit']['max_steps']}-step limit)", rw["env_limit"], "0.5", "s"))
     rows.append((f"random policy ({rw['hw_limit']['max_steps']}-step limit)", rw["hw_limit"], "0.75", "s"))
-    paper = _best_paper(entry)
+    paper = best_paper(entry)
     if paper:
-        rows.append((f"paper's fixed-map agent ({_label(paper[0])})", paper[1], "black", "x"))
+        rows.append((f"paper's fixed-map agent ({alg_label(paper[0])})", paper[1], "black", "x"))
     return rows
 
 
@@ -78,215 +73,6 @@ def fmt_ci(ci: dict | None, digits: int = 2) -> str:
     return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-# --------------------------------------------------------------------------- figures
-
-
-def figure_curves(path: Path, doc: dict) -> Path:
-    """Greedy success (top) and optimal-path rate (bottom) on the validation maps vs env steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sizes = list(doc["sizes"])
-    fig, axes = plt.subplots(2, len(sizes), figsize=(5.5 * len(sizes), 7.5), squeeze=False, layout="constrained")
-    for j, name in enumerate(sizes):
-        entry = doc["sizes"][name]
-        for i, field in enumerate(("greedy_success", "greedy_optimal")):
-            ax = axes[i][j]
-            for alg, a in entry["algorithms"].items():
-                c = a["curves"]
-                y = np.array([[np.nan if v is None else v for v in row] for row in c[field]], np.float64)
-                plotting.band(ax, plotting.Series(alg, np.asarray(c["env_steps"]), y))
-            rw = entry["baselines"]["random_walk"]["env_limit"]
-            key = "success" if field == "greedy_success" else "optimal"
-            ax.axhline(
-                rw[key]["value"],
-                color="0.5",
-                ls="--",
-                lw=1.2,
-                label=f"random policy on held-out maps ({rw['max_steps']}-step limit)",
-            )
-            paper = _best_paper(entry)
-            if paper:
-                ax.axhline(
-                    paper[1][key]["value"],
-                    color="black",
-                    ls=":",
-                    lw=1.4,
-                    label=f"paper's fixed-map agent on held-out maps ({_label(paper[0])})",
-                )
-            if field == "greedy_success" and name == doc["target"]["size"]:
-                ax.axhline(doc["target"]["success"], color="tab:red", lw=0.8, alpha=0.6, label="target (90%)")
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(alpha=0.3)
-            ax.set_xlabel("environment steps per seed (prefill included)")
-            what = "reaches the goal" if i == 0 else "takes a BFS-shortest path"
-            ax.set_ylabel("fraction of validation maps")
-            ax.set_title(f"{name} random maps: greedy walk {what}", fontsize=10)
-            ax.legend(fontsize=6.5, loc="upper left")
-    fig.suptitle(
-        "Training on a fresh random map every episode; scored on maps of the held-out split"
-        " (line: mean over seeds; band: 95% bootstrap CI)",
-        fontsize=10,
-    )
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def figure_difficulty(path: Path, doc: dict) -> Path:
-    """Success rate (top) and path-length ratio (bottom) on held-out maps by BFS length."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sizes = list(doc["sizes"])
-    fig, axes = plt.subplots(2, len(sizes), figsize=(5.5 * len(sizes), 7.5), squeeze=False, layout="constrained")
-    for j, name in enumerate(sizes):
-        entry = doc["sizes"][name]
-        rows = _with_baselines(entry)
-        for i, key in enumerate(("success", "length_ratio")):
-            ax = axes[i][j]
-            for k, (label, summ, color, marker) in enumerate(rows):
-                b = summ["buckets"]
-                x = np.arange(len(b)) + (k - len(rows) / 2) * 0.04
-                v = np.array([np.nan if r[key]["value"] is None else r[key]["value"] for r in b])
-                lo = np.array([np.nan if r[key]["lo"] is None else r[key]["lo"] for r in b])
-                hi = np.array([np.nan if r[key]["hi"] is None else r[key]["hi"] for r in b])
-                ax.errorbar(
-                    x, v, yerr=[v - lo, hi - v], color=color, marker=marker, ms=4, lw=1.2, capsize=2, label=label
-                )
-            buckets = entry["algorithms"][next(iter(entry["algorithms"]))]["buckets"] if entry["algorithms"] else []
-            ax.set_xticks(range(len(buckets)))
-            ax.set_xticklabels([f"{r['bucket']}\n({r['maps']} maps)" for r in buckets], fontsize=8)
-            ax.set_xlabel("BFS length from the start (moves)")
-            ax.grid(alpha=0.3)
-            if key == "success":
-                ax.set_ylim(-0.02, 1.02)
-                ax.set_ylabel("fraction of held-out maps where the goal is reached")
-                ax.set_title(f"{name} held-out maps: success by difficulty", fontsize=10)
-            else:
-                ax.axhline(1.0, color="black", lw=0.8)
-                ax.axhline(doc["target"]["length_ratio"], color="tab:red", lw=0.8, alpha=0.6)
-                ax.set_ylabel("path length / BFS length (maps reached)")
-                ax.set_title(f"{name} held-out maps: path-length ratio by difficulty", fontsize=10)
-            ax.legend(fontsize=6.5)
-    fig.suptitle("Held-out maps by difficulty (mean over seeds; bars: 95% bootstrap CI)", fontsize=10)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def figure_heldout(path: Path, doc: dict) -> Path:
-    """Held-out success / optimal / hazard rates of every algorithm and baseline, per size."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sizes = list(doc["sizes"])
-    fig, axes = plt.subplots(1, len(sizes), figsize=(6 * len(sizes), 4.6), squeeze=False, layout="constrained")
-    for j, name in enumerate(sizes):
-        ax = axes[0][j]
-        rows = _with_baselines(doc["sizes"][name])
-        keys = ("success", "optimal", "hazard")
-        width = 0.8 / len(rows)
-        for k, (label, summ, color, _) in enumerate(rows):
-            v = np.array([summ[key]["value"] or 0.0 for key in keys])
-            lo = np.array([summ[key]["lo"] if summ[key]["lo"] is not None else np.nan for key in keys])
-            hi = np.array([summ[key]["hi"] if summ[key]["hi"] is not None else np.nan for key in keys])
-            x = np.arange(len(keys)) + (k - (len(rows) - 1) / 2) * width
-            ax.bar(x, v, width, color=color, label=label, yerr=[v - lo, hi - v], capsize=2)
-        if name == doc["target"]["size"]:
-            ax.axhline(doc["target"]["success"], color="tab:red", lw=0.8, label="target success (90%)")
-        ax.set_xticks(range(len(keys)))
-        ax.set_xticklabels(["reaches goal", "shortest path", "hits hazard"])
-        ax.set_ylim(0, 1.05)
-        ax.set_ylabel("fraction of held-out maps (mean over seeds)")
-        ax.set_title(f"{name}: {doc['sizes'][name]['test_set']['maps']} held-out maps", fontsize=10)
-        ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=6.5)
-    fig.suptitle("Greedy policy from the start of each held-out map (bars: 95% bootstrap CI over seeds)", fontsize=10)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
-def _outcome(path: list, cells: np.ndarray, goal) -> str:
-    from jaxplan.env import constants as C
-
-    r, c = path[-1]
-    if (r, c) == tuple(int(v) for v in goal):
-        return "reaches goal"
-    if cells[r, c] == C.HAZARD:
-        return "hits hazard"
-    return "loops, never arrives"
-
-
-def figure_gallery(path: Path, doc: dict, test_sets: dict) -> Path:
-    """A few held-out maps per size with the best algorithm's greedy path (seed 0), the paper
-    agent's (seed 0) and a BFS-shortest path."""
-    import jax
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from jaxplan import planning
-
-    sizes = [n for n in doc["sizes"] if doc["sizes"][n]["test_set"]["gallery"]]
-    ncols = max(len(doc["sizes"][n]["test_set"]["gallery"]) for n in sizes) if sizes else 1
-    fig, axes = plt.subplots(
-        max(len(sizes), 1), ncols, figsize=(3.6 * ncols, 4.0 * max(len(sizes), 1)), squeeze=False, layout="constrained"
-    )
-    for i, name in enumerate(sizes):
-        entry, ts = doc["sizes"][name], test_sets[name]
-        best = entry.get("best", {}).get("algorithm")
-        paper = _best_paper(entry)
-        idx = entry["test_set"]["gallery"]
-        sub = jax.tree.map(lambda x, idx=idx: x[np.asarray(idx)], ts.params())
-        sp = jax.device_get(jax.jit(jax.vmap(planning.shortest_path))(sub))
-        for g, m in enumerate(idx):
-            ax = axes[i][g]
-            plotting.draw_grid(ax, ts.cells[m], tuple(ts.start[m]), tuple(ts.goal[m]))
-            n = int(sp.length[g])
-            pts = np.asarray(sp.positions[g][: n + 1])
-            ax.plot(pts[:, 1], pts[:, 0], "--", color="tab:green", lw=2.2, label=f"BFS-shortest ({n} moves)")
-            lines = [f"map {m}: BFS {n}"]
-            if paper:
-                pp = np.asarray(paper[1]["paths"][0][g])
-                jitter = 0.12
-                ax.plot(
-                    pp[:, 1] - jitter, pp[:, 0] - jitter, ":", color="black", lw=1.5, label="paper's fixed-map agent"
-                )
-                lines.append(f"paper agent: {_outcome(paper[1]['paths'][0][g], ts.cells[m], ts.goal[m])}")
-            if best:
-                bp = np.asarray(entry["algorithms"][best]["paths"][0][g])
-                ax.plot(
-                    bp[:, 1] + 0.1,
-                    bp[:, 0] + 0.1,
-                    "-",
-                    color=_color(best),
-                    lw=2.0,
-                    alpha=0.9,
-                    label=f"{_label(best)} (seed 0)",
-                )
-                verdict = _outcome(entry["algorithms"][best]["paths"][0][g], ts.cells[m], ts.goal[m])
-                lines.append(f"{best}: {verdict}" + (f" in {len(bp) - 1}" if verdict == "reaches goal" else ""))
-            ax.set_title("\n".join(lines), fontsize=8)
-            ax.set_xlabel("")
-            ax.set_ylabel("")
-            ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.04), frameon=False, ncol=1)
-        for g in range(len(idx), ncols):
-            axes[i][g].axis("off")
-    fig.suptitle("Held-out maps never seen in training: planned greedy paths", fontsize=10)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 # --------------------------------------------------------------------------- summary.md
 
 
@@ -304,7 +90,7 @@ def _verdict_lines(doc: dict) -> list[str]:
         b = target_entry["best"]
         word = "**reached**" if b["meets_target"] else "**not reached**"
         lines.append(
-            head + f"{word}. Best: {_label(b['algorithm'])}, success {pct(b['success'])}, mean path length"
+            head + f"{word}. Best: {alg_label(b['algorithm'])}, success {pct(b['success'])}, mean path length"
             f" {fmt_ci(b['length_ratio'], 3)}x BFS over the maps it reaches (mean over seeds [95% bootstrap CI])."
         )
     lines.append("")
@@ -315,17 +101,17 @@ def _verdict_lines(doc: dict) -> list[str]:
         best = e["best"]["algorithm"]
         a = e["algorithms"][best]
         rw = e["baselines"]["random_walk"]["env_limit"]
-        paper = _best_paper(e)
+        paper = best_paper(e)
         margin = _v(a["success"]) - _v(rw["success"])
         clear = a["success"]["lo"] is not None and a["success"]["lo"] > _v(rw["success"]) + 0.05
         text = (
-            f"{name}: {_label(best)} reaches the goal on {pct(a['success'])} of {e['test_set']['maps']} held-out"
+            f"{name}: {alg_label(best)} reaches the goal on {pct(a['success'])} of {e['test_set']['maps']} held-out"
             f" maps (shortest path on {pct(a['optimal'])}; {fmt_ci(a['length_ratio'], 3)}x BFS when it arrives),"
             " against"
             f" {pct(rw['success'])} for a random policy with a {rw['max_steps']}-step limit"
         )
         if paper:
-            text += f" and {pct(paper[1]['success'])} for the paper's fixed-map agent ({_label(paper[0])})"
+            text += f" and {pct(paper[1]['success'])} for the paper's fixed-map agent ({alg_label(paper[0])})"
         if clear:
             gen.append(text + f": {100 * margin:+.1f} points over the random policy.")
         else:
@@ -333,7 +119,7 @@ def _verdict_lines(doc: dict) -> list[str]:
         if paper:
             p = paper[1]
             nogen.append(
-                f"{name}: the paper's fixed-map agent ({_label(paper[0])}, trained on {doc['baseline_map']} alone)"
+                f"{name}: the paper's fixed-map agent ({alg_label(paper[0])}, trained on {doc['baseline_map']} alone)"
                 f" walks"
                 f" its own map's shortest path for {100 * p['own_map_optimal']:.0f}% of seeds but reaches the goal on"
                 f" only {pct(p['success'])} of held-out maps: it observes only its own cell, so on a new map it"
@@ -363,7 +149,7 @@ def _limits_lines(doc: dict) -> list[str]:
         rising = trend["lo"] is not None and trend["lo"] > 0.0
         seen, fresh = a.get("seen_maps"), a.get("fresh_train_maps")
         causes = []
-        lines.append(f"- **{name}, {_label(best)}** ({a['total_steps']:,} env steps per seed):")
+        lines.append(f"- **{name}, {alg_label(best)}** ({a['total_steps']:,} env steps per seed):")
         lines.append(
             f"  - budget: validation success over the last 20% of training minus the 20% before:"
             f" {fmt_ci(trend, 3)}"
@@ -432,19 +218,19 @@ def _table(e: dict) -> list[str]:
         seen = (a.get("seen_maps") or {}).get("success")
         per_seed = ", ".join("n/a" if v is None else f"{100 * v:.1f}" for v in a["per_seed"]["success"])
         rows.append(
-            f"| {_label(alg)} | {pct(a['success'])} | {per_seed} | {pct(a['optimal'])} | {pct(a['hazard'])} |"
+            f"| {alg_label(alg)} | {pct(a['success'])} | {per_seed} | {pct(a['optimal'])} | {pct(a['hazard'])} |"
             f" {fmt_ci(a['length_ratio'], 3)} | {pct(fresh)} | {pct(seen)} |"
         )
-    for label, summ, _, _ in _with_baselines(e)[len(e["algorithms"]) :]:
+    for label, summ, _, _ in with_baselines(e)[len(e["algorithms"]) :]:
         rows.append(
             f"| {label} | {pct(summ['success'])} | | {pct(summ['optimal'])} | {pct(summ['hazard'])} |"
             f" {fmt_ci(summ['length_ratio'], 3)} | n/a | n/a |"
         )
     for alg, p in (e["baselines"].get("paper_fixed_map") or {}).items():
-        if _best_paper(e) and alg == _best_paper(e)[0]:
+        if best_paper(e) and alg == best_paper(e)[0]:
             continue
         rows.append(
-            f"| paper's fixed-map agent ({_label(alg)}) | {pct(p['success'])} | | {pct(p['optimal'])} |"
+            f"| paper's fixed-map agent ({alg_label(alg)}) | {pct(p['success'])} | | {pct(p['optimal'])} |"
             f" {pct(p['hazard'])} | {fmt_ci(p['length_ratio'], 3)} | n/a | n/a |"
         )
     return rows
@@ -460,7 +246,7 @@ def _kept_lines(e: dict) -> list[str]:
         last = ", ".join(f"{100 * v:.1f}" for v in k["last_row_per_seed"])
         steps = ", ".join(f"{v / 1000:g}k" for v in k["env_steps"])
         lines.append(
-            f"- {_label(alg)}: kept the rows ending at {steps} env steps; the last row's policy would reach"
+            f"- {alg_label(alg)}: kept the rows ending at {steps} env steps; the last row's policy would reach"
             f" {pct(k['last_row_success'])} (per seed {last}), the kept one {pct(a['success'])}"
             f" ({_points(k['gain'])} points per seed)."
         )
@@ -475,7 +261,7 @@ def _kept_lines(e: dict) -> list[str]:
 
 
 def _bucket_table(e: dict) -> list[str]:
-    agents = _with_baselines(e)
+    agents = with_baselines(e)
     if not agents:
         return []
     buckets = agents[0][1]["buckets"]
@@ -514,13 +300,13 @@ def _anchor_lines(doc: dict) -> list[str]:
         if "best" in e:
             b = e["best"]
             lines.append(
-                f"| this run: {_label(b['algorithm'])} ({doc['recipe']['network']}) | reward alone (DQN family)"
+                f"| this run: {alg_label(b['algorithm'])} ({doc['recipe']['network']}) | reward alone (DQN family)"
                 f" | {name} | {pct(b['success'])} success, {pct(e['algorithms'][b['algorithm']]['optimal'])} optimal |"
             )
     return [*lines, ""]
 
 
-def _cells(size: str) -> int:
+def cell_count(size: str) -> int:
     """Cells of a size name ``"HxW"``."""
     return math.prod(map(int, size.split("x")))
 
@@ -528,7 +314,7 @@ def _cells(size: str) -> int:
 def scored_sizes(doc: dict) -> list[str]:
     """Every held-out size some trained agent was scored on, smallest first."""
     sg = doc.get("size_generalization") or {}
-    return sorted({n for by_alg in sg.values() for row in by_alg.values() for n in row}, key=_cells)
+    return sorted({n for by_alg in sg.values() for row in by_alg.values() for n in row}, key=cell_count)
 
 
 def trained_label(doc: dict, size: str) -> str:
@@ -563,7 +349,7 @@ def _size_generalization_lines(doc: dict) -> list[str]:
                 r = row.get(n)
                 text = "n/a" if r is None else f"{pct(r['success'])} ({fmt_ci(r['length_ratio'], 3)}x)"
                 cells.append(f"**{text}**" if r and r["trained_on"] else text)
-            lines.append(f"| {trained_label(doc, size)} | {_label(alg)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {trained_label(doc, size)} | {alg_label(alg)} | " + " | ".join(cells) + " |")
     lines.append("| | random walk (H*W moves) | " + " | ".join(pct(walk[n]["success"]) for n in names) + " |")
     per_seed = [
         f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(f"{100 * v:.1f}%" for v in r["per_seed_success"])
@@ -573,50 +359,6 @@ def _size_generalization_lines(doc: dict) -> list[str]:
         if not r["trained_on"]
     ]
     return [*lines, "", "Per seed (success): " + "; ".join(per_seed) + ".", ""]
-
-
-def figure_size_generalization(path: Path, doc: dict) -> Path:
-    """Held-out success against map size (cells), one line per (training size, algorithm)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.6), layout="constrained")
-    styles = ("-", "--", ":", "-.")
-    for i, (size, by_alg) in enumerate(doc["size_generalization"].items()):
-        for alg, row in by_alg.items():
-            names = list(row)
-            x = [_cells(n) for n in names]
-            v = np.array([row[n]["success"]["value"] or 0.0 for n in names])
-            lo = np.array([row[n]["success"]["lo"] if row[n]["success"]["lo"] is not None else np.nan for n in names])
-            hi = np.array([row[n]["success"]["hi"] if row[n]["success"]["hi"] is not None else np.nan for n in names])
-            ax.errorbar(
-                x,
-                v,
-                yerr=[v - lo, hi - v],
-                color=_color(alg),
-                ls=styles[i % 4],
-                marker="o",
-                capsize=2,
-                label=f"{_label(alg)}, trained on {trained_label(doc, size)}",
-            )
-            own = [k for k, n in enumerate(names) if row[n]["trained_on"]]
-            ax.plot([x[k] for k in own], v[own], "s", ms=9, mfc="none", color=_color(alg))
-    names = scored_sizes(doc)
-    ax.set_xscale("log")
-    ax.set_xticks([_cells(n) for n in names])
-    ax.set_xticklabels(names)
-    ax.minorticks_off()
-    ax.set_ylim(0, 1.05)
-    ax.set_xlabel("held-out map size (squares: the size trained on)")
-    ax.set_ylabel("reaches the goal (mean over seeds)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6.5)
-    fig.suptitle("Size generalization: the same parameters on larger (and smaller) unseen maps", fontsize=10)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def summary_markdown(doc: dict) -> str:

@@ -17,29 +17,17 @@ import jax
 CACHE_SIZE = 32  # programs kept; the least recently used beyond this are dropped (and freed)
 
 # XLA:CPU's MLIR fusion emitters off (``jax.jit``'s ``compiler_options``): for programs whose
-# network has only small weight matrices (``networks.small_kernels``: the ``paper`` preset's MLP,
-# all of it unrolled multiply-adds, and small Q tables) the older elemental emitters compile
-# 1.3-1.6x faster, with bitwise the same outputs (but for one metric's last bit: ``bias_mean``,
-# a mean reduced in another order; ``tests/test_programs.py``; a dueling head's program rounds
-# differently in more leaves). Measured 2026-12-17 on the 2-core AMD EPYC,
-# both compiled in one process and their runs alternated (``make bench``'s ``xla-defaults``
-# row switches it off): ``paper`` at 256 seeds XLA 8.8 -> 6.8 s and 1.20x the env steps/s; its
-# dueling program at 32 seeds 11.9 -> 7.3 s, the same speed; the Q table at 32 seeds 5.9 -> 3.9 s,
-# 0.95x. Not for larger networks: the ``default`` 64x64 MLP compiled in 8.5 -> 6.7 s but ran
-# 0.89x as fast, and the value iteration network compiled slower (28 -> 38 s), ran 0.92x and
-# rounded differently. ``JAXPLAN_XLA_DEFAULTS=1`` compiles every program with XLA's defaults
-# (a switch for a debugger and the bench), read when a program is made.
+# network has only small weight matrices (``networks.small_kernels``) the older elemental emitters
+# compile faster, with bitwise the same outputs but for ``bias_mean``'s last bit
+# (``tests/test_programs.py``); larger networks ran slower with them. ``JAXPLAN_XLA_DEFAULTS=1``
+# compiles every program with XLA's defaults (a switch for a debugger and the bench), read when a
+# program is made. Measured: docs/performance.md, "Compiler options".
 ELEMENTAL_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
 # LLVM's -O1 in place of XLA:CPU's default -O2 (``xla_backend_optimization_level``), added to the
 # elemental emitters for small networks on a fixed map without a dueling head
 # (``loop.compiler_options``): a faster compile for a somewhat slower run, with bitwise the same
-# outputs (a random-map program rounded differently at -O1, so it keeps -O2). These programs train in
-# seconds, so the compile is most of what a user waits for. Measured 2026-12-18 on the 2-core AMD
-# EPYC (-O2 and -O1 compiled in one process, trace included, their runs alternated 3 times,
-# medians): ``paper`` DQN at 256 seeds compile 8.7 -> 6.8 s, run 6.20 -> 6.51 s (0.95x); the Q table
-# at 32 seeds compile 6.5 -> 4.1 s, run 0.78 -> 1.06 s (0.74x). Not for a dueling head: the
-# ``paper`` Dueling program at 32 seeds compiled in 11.8 -> 8.4 s but ran 1.54 -> 2.13 s, and at 256
-# seeds 8 -> 16 s. ``JAXPLAN_XLA_DEFAULTS=1`` turns this off with the rest.
+# outputs; a dueling head ran much slower and a random-map program rounded differently at -O1.
+# ``JAXPLAN_XLA_DEFAULTS=1`` turns this off with the rest. Measured: docs/performance.md.
 QUICK_LLVM = {"xla_backend_optimization_level": 1}
 XLA_DEFAULTS_ENV = "JAXPLAN_XLA_DEFAULTS"
 
