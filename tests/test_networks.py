@@ -7,6 +7,15 @@ import numpy as np
 import pytest
 from helpers import flat_draw
 
+from jaxplan.agents.heads import (
+    _dueling_combine,
+    _flat_lecun_normal,
+    _matmul,
+    _small_matmul,
+    _small_matmul_bwd,
+    _sum_last,
+    flat_normal,
+)
 from jaxplan.agents.networks import (
     PLAIN_DUELING_ENV,
     SMALL_KERNEL_ENTRIES,
@@ -14,13 +23,6 @@ from jaxplan.agents.networks import (
     QNetwork,
     QTable,
     ValueIterationNetwork,
-    _dueling_combine,
-    _flat_lecun_normal,
-    _flat_normal,
-    _matmul,
-    _small_matmul,
-    _small_matmul_bwd,
-    _sum_last,
     make_network,
     neighbourhoods,
     vin_iterations,
@@ -267,7 +269,7 @@ def test_flat_initializers_equal_flax_initializers_bitwise(shape):
     for seed in range(3):
         key = jax.random.key(seed)
         np.testing.assert_array_equal(_flat_lecun_normal(key, shape), nn.initializers.lecun_normal()(key, shape))
-        np.testing.assert_array_equal(_flat_normal(0.3)(key, shape), nn.initializers.normal(0.3)(key, shape))
+        np.testing.assert_array_equal(flat_normal(0.3)(key, shape), nn.initializers.normal(0.3)(key, shape))
 
 
 @pytest.mark.parametrize("k", [1, 2, UNROLL_MAX, UNROLL_MAX + 1, 64])

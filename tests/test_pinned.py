@@ -116,7 +116,7 @@ PINNED_ORIGINAL = {
         "evaluation": "dd819312e57d7a830b543e0d",
         "q_table": "c8a29db72211160be57674bb",
     },
-    # Not re-pinned on this kind since the dueling head became adds (``networks._dueling_combine``):
+    # Not re-pinned on this kind since the dueling head became adds (``heads._dueling_combine``):
     # the test skips; the reference switch reproduces the old digests (``...-plain-dueling``).
     "default-batched-lr": None,
     "default-batched-lr-plain-dueling": {
@@ -152,7 +152,7 @@ PINNED_EPYC_AVX2 = {
         "q_table": "34a9dcfc46f7dfa5891755fb",
     },
     # Re-pinned when the dueling head's mean and its backward sums became adds
-    # (``networks._dueling_combine``; float rounding: the evaluation digest held).
+    # (``heads._dueling_combine``; float rounding: the evaluation digest held).
     "default-batched-lr": {
         "state": "55fff0230c00e89c86ea54c2",
         "metrics": "5e2a0d207dbe095db4176f9f",
@@ -307,7 +307,7 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
 # whole results.json gave 69a9dc70fb61324c5f432a5d); ``$JAXPLAN_PLAIN_DUELING`` reproduces it.
 PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
 # Re-pinned (on epyc-avx2; None: not on the other kind) when the dueling head's mean became adds
-# (``networks._dueling_combine``, float rounding). The whole was re-pinned before that when the
+# (``heads._dueling_combine``, float rounding). The whole was re-pinned before that when the
 # default preset gained exploring starts and its map budget, and when keep_best's row score gained
 # the rate of optimal walks from every free cell. (The whole under the plain-dueling switch,
 # 225de59b65db516a2f1d4556, is no longer run: its default-preset part is the dueling trainer the

@@ -89,7 +89,7 @@ STOP_ROWS = 10
 STOP_PRESETS = ("default",)  # its DQN variants; the Q table keeps its budget (it trains in about a second)
 COMPILE_COST_S = 5.0  # Unit.cost: one trainer compile while the other device trains
 # Unit.cost: a dueling unit's time over a plain one's. Measured 1.3x for the default preset's
-# update; since its value layer's weight gradient became a dot (``networks._small_matmul_bwd``,
+# update; since its value layer's weight gradient became a dot (``heads._small_matmul_bwd``,
 # 2026-12-18) the updates take about as long (48 s against 47 s per 32-seed run), but the dueling
 # programs still compile 1.3-1.5x longer, and at 1.3 the two devices finished 5 s apart.
 DUELING_COST = 1.3

@@ -1,0 +1,218 @@
+"""The Q-networks' layers and heads: dense layers whose small kernels run as multiply-adds
+(``small_kernels``), the initialisers of the two init schemes, and the Q head with its optional
+dueling form ``Q = V + (A - mean_a A)`` (Wang et al., 2016) written as adds."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+NUM_ACTIONS = 4
+# Set (to anything but 0) for the dueling head's reference: ``jnp.mean`` and autodiff in place of
+# ``_dueling_combine``'s adds; read when a network is traced, so set it before the process trains.
+PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
+# Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
+# ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
+# both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
+# terms as that many multiply-adds: no dot, no reduce. Longer contractions stay a matmul (forward,
+# ``dx``) or a broadcast product summed over the batch (``dW``), except a one-column kernel's
+# ``dW``, which takes a dot (an (N, I, 1) reduce is slow there). Measured: docs/performance.md.
+SMALL_KERNEL_ENTRIES = 256
+UNROLL_MAX = 32
+
+
+def _matmul(a: chex.Array, b: chex.Array) -> chex.Array:
+    """a (..., K) @ b (K, O): for K <= UNROLL_MAX the K multiply-adds ``sum_k a[..., k, None] * b[k]``."""
+    if b.shape[0] > UNROLL_MAX:
+        return a @ b
+    out = a[..., 0, None] * b[0]
+    for k in range(1, b.shape[0]):
+        out = out + a[..., k, None] * b[k]
+    return out
+
+
+@jax.custom_vjp
+def _small_matmul(x: chex.Array, kernel: chex.Array) -> chex.Array:
+    """x (..., I) @ kernel (I, O) for a small kernel, with ``dx = g @ kernel.T`` and ``dW = x.T @ g``
+    (over the flattened batch) each unrolled where short enough (see ``UNROLL_MAX``)."""
+    return _matmul(x, kernel)
+
+
+def _small_matmul_fwd(x, kernel):
+    return _matmul(x, kernel), (x, kernel)
+
+
+def _small_matmul_bwd(res, g):
+    x, kernel = res
+    x_rows, g_rows = x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1])  # (N, I), (N, O)
+    if x_rows.shape[0] <= UNROLL_MAX:
+        d_kernel = _matmul(x_rows.T, g_rows)
+    elif g_rows.shape[-1] == 1:  # one output column: a dot (see UNROLL_MAX)
+        d_kernel = jax.lax.dot_general(x_rows, g_rows, (((0,), (0,)), ((), ())))  # (I, 1)
+    else:
+        d_kernel = jnp.sum(x_rows[:, :, None] * g_rows[:, None, :], axis=0)  # (I, O)
+    return _matmul(g, kernel.T), d_kernel
+
+
+_small_matmul.defvjp(_small_matmul_fwd, _small_matmul_bwd)
+
+
+def _dense_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    """``lax.dot_general`` for ``nn.Dense``, except that kernels of at most
+    ``SMALL_KERNEL_ENTRIES`` entries take ``_small_matmul`` (the same values and gradients, up to
+    float rounding)."""
+    plain = dimension_numbers == (((lhs.ndim - 1,), (0,)), ((), ()))
+    if rhs.ndim == 2 and rhs.size <= SMALL_KERNEL_ENTRIES and plain:
+        return _small_matmul(lhs, rhs)
+    return jax.lax.dot_general(
+        lhs, rhs, dimension_numbers, precision=precision, preferred_element_type=preferred_element_type
+    )
+
+
+def dense(features: int, kernel_init, bias_init, name: str | None = None) -> nn.Dense:
+    return nn.Dense(features, kernel_init=kernel_init, bias_init=bias_init, dot_general=_dense_dot_general, name=name)
+
+
+def small_kernels(params) -> bool:
+    """Whether every weight of ``params`` (a pytree of arrays or ``jax.ShapeDtypeStruct``) is a
+    vector or a matrix of at most ``SMALL_KERNEL_ENTRIES`` entries: a network of small layers
+    only, like the ``paper`` preset's MLP (every dense layer taking ``_small_matmul``) or a Q table
+    of at most 64 cells. False for the ``default`` 64x64 MLP, convolutions and the value
+    iteration network."""
+    shapes = [tuple(x.shape) for x in jax.tree.leaves(params)]
+    return all(len(s) <= 1 or (len(s) == 2 and math.prod(s) <= SMALL_KERNEL_ENTRIES) for s in shapes)
+
+
+LECUN_TRUNCATION = 2.0  # lecun_normal: a normal truncated at +-2 standard deviations
+LECUN_STD_CORRECTION = 0.87962566103423978  # std of N(0, 1) truncated to [-2, 2]
+
+
+def flat_normal(stddev: float):
+    """``nn.initializers.normal(stddev)``, drawn flat and reshaped (the same values)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return (jax.random.normal(key, (math.prod(shape),), dtype) * stddev).reshape(shape)
+
+    return init
+
+
+def _flat_lecun_normal(key, shape, dtype=jnp.float32):
+    """``nn.initializers.lecun_normal()`` (fan in = all axes but the last), drawn flat and
+    reshaped (the same values)."""
+    stddev = jnp.sqrt(jnp.array(1.0 / math.prod(shape[:-1]), dtype)) / jnp.array(LECUN_STD_CORRECTION, dtype)
+    flat = jax.random.truncated_normal(key, -LECUN_TRUNCATION, LECUN_TRUNCATION, (math.prod(shape),), dtype)
+    return (flat * stddev).reshape(shape)
+
+
+def initializers(init: str):
+    """(kernel_init, bias_init): ``"tutorial"`` is N(0, 0.3) weights and 0.1 biases, ``"default"``
+    lecun normal weights and zero biases.
+
+    Values equal flax's initializers; the draws are flat because under ``vmap`` a draw of a
+    (seeds, in, out) block compiles to a threefry kernel that LLVM takes ~0.3 s over, against
+    a few ms for (seeds, in * out) (measured on the ``paper`` preset at 256 seeds).
+    """
+    if init == "tutorial":
+        return flat_normal(0.3), nn.initializers.constant(0.1)
+    return _flat_lecun_normal, nn.initializers.zeros
+
+
+def _sum_last(x: chex.Array) -> chex.Array:
+    """``x.sum(-1, keepdims=True)`` as adds, no reduce: halves added pairwise while the length
+    is even (4 actions: ``(x0 + x2) + (x1 + x3)``), then what is left in order."""
+    while x.shape[-1] > 1 and x.shape[-1] % 2 == 0:
+        half = x.shape[-1] // 2
+        x = x[..., :half] + x[..., half:]
+    total = x[..., :1]
+    for k in range(1, x.shape[-1]):
+        total = total + x[..., k : k + 1]
+    return total
+
+
+@jax.custom_vjp
+def _dueling_combine(value: chex.Array, advantage: chex.Array) -> chex.Array:
+    """``value + advantage - mean_a advantage``: value (..., 1), advantage (..., A) -> Q (..., A),
+    with the mean and the backward pass's sums over the A actions as adds (``_sum_last``). With
+    ``jnp.mean`` and autodiff, XLA:CPU runs three reductions over the 4 actions per call (the
+    mean, its transpose, the value's broadcast transposed), which under ``vmap`` it hands to
+    YNNPACK: the ``paper`` preset's Dueling trainer ran 7x slower than plain DQN's at 256 seeds
+    (34.4 s against 4.9 s, ``make bench``'s ``paper-5x5/paper-dueling`` rows)."""
+    return value + advantage - _sum_last(advantage) / advantage.shape[-1]
+
+
+def _dueling_combine_fwd(value, advantage):
+    return _dueling_combine(value, advantage), None
+
+
+def _dueling_combine_bwd(_, g):
+    total = _sum_last(g)  # (..., 1): dQ/dV summed over the actions
+    return total, g - total / g.shape[-1]
+
+
+_dueling_combine.defvjp(_dueling_combine_fwd, _dueling_combine_bwd)
+
+
+def _dueling(value: chex.Array, advantage: chex.Array) -> chex.Array:
+    """The dueling head's ``Q = V + (A - mean_a A)``: ``_dueling_combine`` for a short action axis,
+    or ``jnp.mean`` and autodiff (the reference) with ``$JAXPLAN_PLAIN_DUELING`` set (to anything
+    but 0) or more than ``UNROLL_MAX`` actions. The two agree up to float rounding."""
+    plain = os.environ.get(PLAIN_DUELING_ENV, "") not in ("", "0")
+    if plain or advantage.shape[-1] > UNROLL_MAX:
+        return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+    return _dueling_combine(value, advantage)
+
+
+def q_heads(
+    inputs: Sequence[chex.Array],
+    hidden: Sequence[int],
+    dueling: bool,
+    num_actions: int,
+    init: str,
+    separate_value: bool = False,
+):
+    """features (..., F) -> Q (..., num_actions) for each of ``inputs``, through one set of layers:
+    ReLU ``hidden`` dense layers, then a plain Q layer ("q") or the dueling head ("value",
+    "advantage"). With ``separate_value`` the dueling value stream has ReLU ``hidden`` layers of
+    its own ("value_hidden_0", ...) in place of sharing the advantage's (Wang et al. 2016's two
+    streams). Called from a module's compact ``__call__``, so the layers are that module's
+    submodules (Dense_0, ..., q)."""
+    kernel_init, bias_init = initializers(init)
+    layers = [dense(width, kernel_init, bias_init) for width in hidden]
+    value_layers = layers
+    if dueling:
+        if separate_value:
+            value_layers = [
+                dense(width, kernel_init, bias_init, name=f"value_hidden_{i}") for i, width in enumerate(hidden)
+            ]
+        value = dense(1, kernel_init, bias_init, name="value")
+        advantage = dense(num_actions, kernel_init, bias_init, name="advantage")
+    else:
+        q = dense(num_actions, kernel_init, bias_init, name="q")
+
+    def stream(x, stream_layers):
+        for layer in stream_layers:
+            x = nn.relu(layer(x))
+        return x
+
+    def head(x):
+        h = stream(x, layers)
+        if not dueling:
+            return q(h)
+        a = advantage(h)
+        h_value = stream(x, value_layers) if separate_value else h
+        return _dueling(value(h_value), a)
+
+    return [head(x) for x in inputs]
+
+
+def q_head(
+    x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str, separate_value: bool = False
+) -> chex.Array:
+    """features (..., F) -> Q (..., num_actions): ``q_heads`` of one input."""
+    return q_heads([x], hidden, dueling, num_actions, init, separate_value)[0]
