@@ -147,7 +147,7 @@ def test_the_key_covers_the_inputs_and_the_source(store, monkeypatch):
     assert len(entries(store)) == 1
     jaxplan.train(TINY_PAPER, seeds=1, devices=1)  # another seed count: another input shape
     assert len(entries(store)) == 2
-    monkeypatch.setattr(exported, "source_digest", lambda: "an edited jaxplan")
+    monkeypatch.setattr(exported, "source_digest", lambda module=None: "an edited jaxplan")
     jaxplan.train(TINY_PAPER, seeds=1, devices=1)
     assert len(entries(store)) == 3
 
@@ -159,6 +159,7 @@ def test_the_fingerprint_follows_jaxplan_variables_and_trace_flags(monkeypatch):
     monkeypatch.delenv("JAXPLAN_VIN_REFERENCE")
     assert exported.fingerprint() == base
     assert "jax_enable_x64" in base and exported.source_digest() in base
+    assert exported.source_digest("jaxplan.training.driver") in exported.fingerprint("jaxplan.training.driver")
 
 
 def test_an_unreadable_entry_is_traced_again_and_replaced(store, monkeypatch, tiny_paper_run):
@@ -267,3 +268,18 @@ def test_a_store_that_cannot_be_written_warns_and_trains_on(store, monkeypatch, 
     with pytest.warns(UserWarning, match="not stored"):
         result = jaxplan.train(TINY_PAPER, seeds=3, devices=1)
     assert digest(result) == digest(tiny_paper_run)
+
+
+def test_the_source_digest_covers_what_the_program_can_run_and_nothing_above():
+    trainer = exported.imported_modules("jaxplan.training.driver")
+    # what the trainer's trace runs, reached through module-level and function-level imports
+    for name in ("jaxplan.training.loop", "jaxplan.env.dynamics", "jaxplan.agents.heads", "jaxplan.agents.planners"):
+        assert name in trainer
+    assert "jaxplan" in trainer and "jaxplan.training" in trainer  # the packages above it run too
+    # the edge is not: an edit of a report, an experiment or the CLI keeps the trainer's entries
+    assert not [m for m in trainer if m.split(".")[1:2] in (["report"], ["experiments"], ["cli"])]
+    assert "jaxplan.experiments.heldout" in exported.imported_modules("jaxplan.experiments.heldout")
+    assert trainer <= exported.imported_modules("jaxplan.training.evaluation")
+    whole = exported.source_digest()
+    assert exported.source_digest("jaxplan.training.driver") != whole
+    assert exported.source_digest("not_jaxplan.module") == whole  # a caller's own program: the whole package

@@ -6,6 +6,7 @@ one compiled program: every later run in this module reuses it from the in-proce
 """
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -26,7 +27,7 @@ pytestmark = pytest.mark.xdist_group("sweep")
 SEEDS = 3
 TINY = [
     "--algorithms", "dqn,double",
-    "--maps", "paper-5x5,random-5x5",
+    "--maps", "paper-5x5,seeded-5x5",
     "--presets", "paper",
     "--seeds", str(SEEDS),
     "--steps", "600",
@@ -90,7 +91,7 @@ def test_outputs_are_tidy(resumed):
     expected |= {"optimal_all", "hazard_all", "bias_mean", "bias_start", "loss", "steps_to_optimal", "wall_s"}
     assert expected <= set(rows[0])
     assert {(r["algorithm"], r["map"]) for r in rows} == {
-        (a, m) for a in ("dqn", "double") for m in ("paper-5x5", "random-5x5")
+        (a, m) for a in ("dqn", "double") for m in ("paper-5x5", "seeded-5x5")
     }
     assert sorted({r["seed"] for r in rows}) == [str(i) for i in range(SEEDS)]
     for r in rows:
@@ -126,12 +127,12 @@ def test_random_map_cells_get_one_reachable_map_per_seed_shared_across_algorithm
     cells = {c.label: c for c in sweep.plan(sweep.parse_args([*TINY, "--out", str(resumed["out"])]))}
     maps = {}
     for alg in ("dqn", "double"):
-        data = json.loads(sweep.cell_path(resumed["out"], cells[f"{alg} random-5x5 paper"]).read_text())
+        data = json.loads(sweep.cell_path(resumed["out"], cells[f"{alg} seeded-5x5 paper"]).read_text())
         maps[alg] = data["maps"]
         assert len(set(data["maps"])) == SEEDS
         assert all(check_map(m)[1] == [] and len(m.split("\n")) == 5 for m in data["maps"])
     assert maps["dqn"] == maps["double"]
-    assert cells["dqn random-5x5 paper"].config.map == sweep_spec.open_grid(5, 5)
+    assert cells["dqn seeded-5x5 paper"].config.map == sweep_spec.open_grid(5, 5)
 
 
 def test_rerun_skips_complete_cells_and_retrains_damaged_ones(resumed, tmp_path):
@@ -190,7 +191,7 @@ def test_batched_and_chunked_calls_match_one_cell_per_call(resumed, tmp_path):
 
 TOML_SPEC = """
 algorithms = ["dqn", "double_dueling"]
-maps = ["paper-5x5", "random-8x8:walls=0.25:hazards=0.05"]
+maps = ["paper-5x5", "seeded-8x8:walls=0.25:hazards=0.05"]
 presets = ["paper"]
 seeds = 4
 steps = 1_000
@@ -205,7 +206,7 @@ max_steps = 50
 
 FLAGS = [
     "--algorithms", "dqn", "double_dueling",
-    "--maps", "paper-5x5,random-8x8:walls=0.25:hazards=0.05",
+    "--maps", "paper-5x5,seeded-8x8:walls=0.25:hazards=0.05",
     "--presets", "paper", "--seeds", "4", "--steps", "1000",
     "--grid", "lr=1e-3,3e-4", "hidden=16,8x8",
     "--set", "max_steps=50",
@@ -224,7 +225,7 @@ def test_spec_files_toml_and_json_equal_the_flags(tmp_path):
         json.dumps(
             {
                 "algorithms": ["dqn", "double_dueling"],
-                "maps": ["paper-5x5", "random-8x8:walls=0.25:hazards=0.05"],
+                "maps": ["paper-5x5", "seeded-8x8:walls=0.25:hazards=0.05"],
                 "presets": ["paper"],
                 "seeds": 4,
                 "steps": 1000,
@@ -248,7 +249,7 @@ def test_spec_files_toml_and_json_equal_the_flags(tmp_path):
 
 def test_cells_sharing_a_static_key_share_one_program():
     spec = sweep.parse_args(
-        ["--algorithms", "dqn,double,dueling,tabular", "--maps", "paper-5x5,random-5x5,tutorial-4x4",
+        ["--algorithms", "dqn,double,dueling,tabular", "--maps", "paper-5x5,seeded-5x5,tutorial-4x4",
          "--presets", "paper", "--grid", "lr=1e-3,3e-4", "discount=0.9,0.99", "--seeds", "2"]
     )  # fmt: skip
     cells = sweep.plan(spec)
@@ -278,7 +279,7 @@ def test_defaults_cover_the_issue():
     assert spec.seeds == 64 and spec.presets == ("paper", "default")
     assert set(spec.algorithms) == {"dqn", "double", "dueling", "double_dueling", "tabular"}
     assert {"paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16"} < set(spec.maps)
-    assert any(m.startswith("random-") for m in spec.maps)
+    assert any(m.startswith("seeded-") for m in spec.maps)
     assert len(sweep.plan(spec)) == 5 * 5 * 2
 
 
@@ -311,12 +312,20 @@ def test_logdir_and_chunks_log_each_cell_of_a_batched_call(tmp_path):
     ]
 
 
+def test_random_hxw_is_the_seeded_maps_old_name_with_a_warning():
+    seeded = sweep_spec.parse_map("seeded-6x7:walls=0.3")
+    with pytest.warns(FutureWarning, match="fix: seeded-6x7:walls=0.3"):
+        old = sweep_spec.parse_map("random-6x7:walls=0.3")
+    assert old.label == "random-6x7:walls=0.3" and old.identity(3) == seeded.identity(3)
+    assert dataclasses.replace(old, label=seeded.label) == seeded
+
+
 BAD = [
     (["--algorithms", "dqn,nope"], "algorithm: 'nope' is unknown"),
     (["--maps", "paper-5x5,atlantis"], "map: 'atlantis' is unknown"),
-    (["--maps", "random-8"], "random-HxW"),
-    (["--maps", "random-8x8:walls=0.9:hazards=0.2"], "walls + hazards < 1"),
-    (["--maps", "random-8x8:trees=0.1"], "unknown option 'trees'"),
+    (["--maps", "seeded-8"], "seeded-HxW"),
+    (["--maps", "seeded-8x8:walls=0.9:hazards=0.2"], "walls + hazards < 1"),
+    (["--maps", "seeded-8x8:trees=0.1"], "unknown option 'trees'"),
     (["--presets", "fast"], "preset: 'fast' is unknown"),
     (["--grid", "lr"], "--grid: 'lr' is not KEY=VALUE"),
     (["--grid", "lr=1e-3,,3e-4"], "empty value"),
@@ -331,7 +340,7 @@ BAD = [
     (["--set", "lr=-1"], "lr: -1.0"),
     (["--seeds", "0"], "--seeds: 0"),
     (["--grid", "lr=1e-3", "--set", "lr=1e-3"], "also a --grid axis"),
-    (["--maps", "random-8x8,random-8x8:walls=0.2"], "are the same run"),
+    (["--maps", "seeded-8x8,seeded-8x8:walls=0.2"], "are the same run"),
     (["--algorithms", "double_dueling,improved"], "listed twice"),
 ]
 

@@ -22,6 +22,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -41,7 +42,7 @@ from jaxplan.experiments.generalize_setup import Settings, training_config
 from jaxplan.presets import preset
 from jaxplan.training import loop
 from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
-from jaxplan.training.exported import NO_EXECUTABLES_ENV
+from jaxplan.training.exported import NO_EXECUTABLES_ENV, PACKAGE
 from jaxplan.training.files import atomic_write
 from jaxplan.training.programs import XLA_DEFAULTS_ENV
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
@@ -59,16 +60,20 @@ WORKLOADS = (
     # kinds: train (the driver's one-shot program), pure (``jax.jit(jax.vmap(make_train(c)))``),
     # cached (train, compiled from a warm persistent cache), stored (cached, and traced programs
     # and their executables kept too: ``training.exported``, what the entry points do), traced
-    # (stored without executables: ``$JAXPLAN_NO_EXECUTABLES``), reference (train with the value
-    # iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``), plain-dueling (train with the
-    # dueling head's ``jnp.mean`` and autodiff: ``$JAXPLAN_PLAIN_DUELING``), xla-defaults (train compiled
-    # with XLA's default options: ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
+    # (stored without executables: ``$JAXPLAN_NO_EXECUTABLES``), stored-edit-edge / -core (stored,
+    # with a file of a copy of the package edited between the two processes: ``EDITED``),
+    # reference (train with the value iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``),
+    # plain-dueling (train with the dueling head's ``jnp.mean`` and autodiff:
+    # ``$JAXPLAN_PLAIN_DUELING``), xla-defaults (train compiled with XLA's default options:
+    # ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/xla-defaults", "xla-defaults", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm", "cached", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm-stored", "stored", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/cache-warm-traced", "traced", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/cache-warm-stored-edit-edge", "stored-edit-edge", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/paper/256/cache-warm-stored-edit-core", "stored-edit-core", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/auto", "train", "paper", "paper-5x5", 256, AUTO),
     *[(f"paper-5x5/paper/{n}/2dev", "train", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("paper-5x5/paper/256/4dev", "train", "paper", "paper-5x5", 256, 4),
@@ -94,6 +99,11 @@ WORKLOADS = (
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
 
+
+# stored-edit-*: the file of the package edited (a comment appended) after the first process:
+# one no trainer runs (the store keeps its entries) and one every trainer runs (they miss).
+EDITED = {"stored-edit-edge": "report/plotting.py", "stored-edit-core": "training/loop.py"}
+WARM_KINDS = ("cached", "stored", "traced", *EDITED)  # a first process fills a fresh cache; the second is timed
 
 NAME_WIDTH = max(len(w[0]) for w in WORKLOADS)  # characters of the workload column
 
@@ -174,6 +184,8 @@ def run_one(
         kind = "train"
     if kind == "traced":  # read when a program is stored and loaded, below
         os.environ[NO_EXECUTABLES_ENV] = "1"
+        kind = "stored"
+    if kind in EDITED:  # the package's copy was edited between the processes (``main``)
         kind = "stored"
     if kind == "stored":  # the entry points' settings: the persistent cache and the store beside it
         use_compilation_cache(os.environ["JAX_COMPILATION_CACHE_DIR"])
@@ -337,10 +349,17 @@ def main(argv=None) -> int:
         cmd += ["--worker", kind, preset_name, map_name, str(seeds), str(devices), prng]
         env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
         with tempfile.TemporaryDirectory() as cache:
-            if kind in ("cached", "stored", "traced"):  # a first process fills a fresh cache; the second is timed
+            cwd = None
+            if kind in EDITED:  # both processes import a copy of the package, edited between them
+                cwd = Path(cache) / "src"
+                shutil.copytree(PACKAGE, cwd / PACKAGE.name, ignore=shutil.ignore_patterns("__pycache__"))
+            if kind in WARM_KINDS:
                 env |= {"JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-                subprocess.run(cmd, capture_output=True, text=True, env=env)
-            proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+                subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
+            if kind in EDITED:
+                with open(cwd / PACKAGE.name / EDITED[kind], "a") as f:
+                    f.write("\n# an edit: a comment, which changes no program\n")
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
         if proc.returncode != 0:
             print(f"{name}: failed\n{proc.stderr[-2000:]}", file=sys.stderr)
             return 1
@@ -367,9 +386,7 @@ def main(argv=None) -> int:
         trainer = r["kind"] in (
             "train",
             "pure",
-            "cached",
-            "stored",
-            "traced",
+            *WARM_KINDS,
             "reference",
             "xla-defaults",
             "plain-dueling",

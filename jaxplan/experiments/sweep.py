@@ -5,20 +5,20 @@ Usage::
     python experiments/sweep.py [--spec FILE] [--algorithms A,B] [--maps M,N] [--presets P,Q]
         [--seeds 64] [--seed 0] [--grid KEY=V1,V2 ...] [--set KEY=V ...] [--steps N]
         [--out results/sweep] [--logdir DIR] [--dry-run] [--report-only] [--max-cells N] ...
-    make sweep ARGS="--algorithms dqn,double --maps paper-5x5,random-8x8 --seeds 32"
+    make sweep ARGS="--algorithms dqn,double --maps paper-5x5,seeded-8x8 --seeds 32"
 
 A *cell* is one (algorithm, map, preset, hyperparameter combination); every cell is trained
 for ``--seeds`` seeds. The axes:
 
 - ``--algorithms`` (default ``dqn,double,dueling,double_dueling,tabular``);
-- ``--maps`` (default ``paper-5x5,tutorial-4x4,maze-10x10,rooms-16x16,random-8x8``): preset
+- ``--maps`` (default ``paper-5x5,tutorial-4x4,maze-10x10,rooms-16x16,seeded-8x8``): preset
   names, a path to an ASCII map file, the map suite (``suite``: every map of
-  ``jaxplan.env.suite``; ``suite-HxW``: its maps of one size; ``suite-HxW-i``: one), or ``random-HxW`` (optionally
-  ``random-HxW:walls=0.2:hazards=0.1``, the defaults of ``random_params``): one *different*
+  ``jaxplan.env.suite``; ``suite-HxW``: its maps of one size; ``suite-HxW-i``: one), or ``seeded-HxW`` (optionally
+  ``seeded-HxW:walls=0.2:hazards=0.1``, the defaults of ``random_params``; ``random-HxW`` until 0.2.0): one *different*
   random reachable map per seed, made with ``jax.vmap(random_params)`` from keys split off
   ``--map-seed`` (default ``--seed``) and passed as batched ``env_params``; a seed keeps its
   map for the whole run (unlike ``Config(map="random-HxW")``, which draws a fresh map every
-  episode). Seed ``i`` of every cell on a random map gets the same map, so algorithms are
+  episode). Seed ``i`` of every cell on a seeded map gets the same map, so algorithms are
   compared on the same maps. The config's ``map`` field (used only for shapes and validation)
   is an open ``H x W`` grid built here by ``open_grid``: ``S`` top-left, ``G`` bottom-right,
   every other cell empty;
@@ -74,7 +74,7 @@ A spec file (``--spec sweep.toml`` or ``.json``) takes the same settings; flags 
 command line override it. Example ``sweep.toml``::
 
     algorithms = ["dqn", "double_dueling"]
-    maps = ["paper-5x5", "random-8x8:walls=0.25:hazards=0.05"]
+    maps = ["paper-5x5", "seeded-8x8:walls=0.25:hazards=0.05"]
     presets = ["paper"]
     seeds = 32
     seed = 0

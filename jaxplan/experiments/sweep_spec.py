@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,7 @@ from jaxplan.errors import UsageError, one_line
 from jaxplan.experiments.runner import add_device_flags, names
 
 DEFAULT_ALGORITHMS = ALGORITHMS
-DEFAULT_MAPS = ("paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16", "random-8x8")
+DEFAULT_MAPS = ("paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16", "seeded-8x8")
 DEFAULT_PRESETS = ("paper", "default")
 DEFAULT_SEEDS = 64
 DEFAULT_OUT = "results/sweep"
@@ -46,7 +47,10 @@ SPEC_KEYS = (
     "logdir",
 )
 _AXIS_KEYS = {"algorithm": "--algorithms", "map": "--maps"}
-_RANDOM_RE = re.compile(r"^random-(\d+)x(\d+)((?::[a-z_]+=[^:]*)*)$")
+# One fixed random map per seed: seeded-HxW[:walls=P][:hazards=P]. ``random-HxW`` was its name up
+# to 0.2.0 and still works, with a warning: everywhere else (``Config.map``) it means a fresh map
+# every episode, and in 0.3.0 it will mean that here too.
+_SEEDED_RE = re.compile(r"^(seeded|random)-(\d+)x(\d+)((?::[a-z_]+=[^:]*)*)$")
 _SUITE_RE = re.compile(r"^suite(?:-(\d+)x(\d+))?$")
 
 
@@ -180,11 +184,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxplan sweep",
         description="Multi-seed sweep: algorithms x maps x presets x hyperparameters, resumable.",
-        epilog="Example: --algorithms dqn,double --maps paper-5x5,random-8x8 --grid lr=1e-3,3e-4 --seeds 32",
+        epilog="Example: --algorithms dqn,double --maps paper-5x5,seeded-8x8 --grid lr=1e-3,3e-4 --seeds 32",
     )
     p.add_argument("--spec", help="a TOML or JSON spec file; flags override its settings")
     p.add_argument("--algorithms", nargs="+", help=f"comma/space separated (default {','.join(DEFAULT_ALGORITHMS)})")
-    p.add_argument("--maps", nargs="+", help=f"presets, map files or random-HxW (default {','.join(DEFAULT_MAPS)})")
+    p.add_argument(
+        "--maps",
+        nargs="+",
+        help=f"presets, map files, suite[-HxW] or seeded-HxW (a random map per seed; default {','.join(DEFAULT_MAPS)})",
+    )
     p.add_argument("--presets", nargs="+", help="config presets (default paper,default)")
     p.add_argument("--seeds", type=int, help=f"seeds per cell (default {DEFAULT_SEEDS})")
     p.add_argument("--seed", type=int, help="base seed of the training keys (default 0)")
@@ -288,8 +296,8 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
 class MapSpec:
     """One entry of the maps axis."""
 
-    label: str  # as given (``paper-5x5``, ``random-8x8``, a file path)
-    kind: str  # preset | file | random
+    label: str  # as given (``paper-5x5``, ``seeded-8x8``, a file path)
+    kind: str  # preset | file | random (one fixed random map per seed: ``seeded-HxW``)
     ascii: str  # the layout (preset/file) or the open placeholder grid (random)
     shape: tuple[int, int]
     walls: float = 0.0  # random maps only
@@ -342,13 +350,21 @@ def parse_map(name: str) -> MapSpec:
         layout = _suite_layout(name)
         grid_map, _ = check_map(layout)
         return MapSpec(name, "file", grid_map.to_ascii(), grid_map.shape)
-    m = _RANDOM_RE.match(name)
+    m = _SEEDED_RE.match(name)
     if m:
-        h, w = int(m.group(1)), int(m.group(2))
+        if m.group(1) == "random":
+            warnings.warn(
+                f"map: {name!r}: a sweep's one fixed random map per seed is named seeded-HxW since 0.2.0"
+                f" (random-HxW means a fresh map every episode elsewhere, and will here in 0.3.0);"
+                f" fix: {'seeded' + name[len('random') :]}",
+                FutureWarning,
+                stacklevel=2,
+            )
+        h, w = int(m.group(2)), int(m.group(3))
         if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE) or h * w < 2:
             raise SweepError(f"map: {name!r}; rule: {C.MIN_SIZE} <= H, W <= {C.MAX_SIZE} with at least 2 cells")
         opts = {"walls": 0.2, "hazards": 0.1}
-        for part in filter(None, m.group(3).split(":")):
+        for part in filter(None, m.group(4).split(":")):
             key, _, value = part.partition("=")
             if key not in opts:
                 raise SweepError(f"map: {name!r}: unknown option {key!r}; rule: walls=P and/or hazards=P")
@@ -360,8 +376,8 @@ def parse_map(name: str) -> MapSpec:
         if not (walls >= 0.0 and hazards >= 0.0 and walls + hazards < 1.0):
             raise SweepError(f"map: {name!r}; rule: walls >= 0, hazards >= 0, walls + hazards < 1")
         return MapSpec(name, "random", open_grid(h, w), (h, w), walls, hazards)
-    if name.startswith("random"):
-        raise SweepError(f"map: {name!r}; rule: random-HxW[:walls=P][:hazards=P], e.g. random-8x8")
+    if name.startswith(("random", "seeded")):
+        raise SweepError(f"map: {name!r}; rule: seeded-HxW[:walls=P][:hazards=P], e.g. seeded-8x8")
     if name in MAP_PRESETS:
         grid_map, _ = check_map(name)
         return MapSpec(name, "preset", grid_map.to_ascii(), grid_map.shape)
@@ -371,8 +387,8 @@ def parse_map(name: str) -> MapSpec:
             raise SweepError(f"map: {name}: " + "; ".join(problems))
         return MapSpec(name, "file", grid_map.to_ascii(), grid_map.shape)
     raise SweepError(
-        f"map: {name!r} is unknown; rule: one of {', '.join(MAP_PRESETS)}, random-HxW or a map file; fix: e.g."
-        " random-8x8"
+        f"map: {name!r} is unknown; rule: one of {', '.join(MAP_PRESETS)}, seeded-HxW or a map file; fix: e.g."
+        " seeded-8x8"
     )
 
 

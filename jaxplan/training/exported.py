@@ -17,9 +17,12 @@ An entry's file name is a sha256 of everything that fixes the traced program:
 
 - the program's key (the config's static key, the program's kind, its rows, the devices);
 - the input pytree's structure and every leaf's shape, dtype and weak type;
-- ``fingerprint()``: JAX's and jaxlib's versions, the backend, the device kind, the digest of
-  jaxplan's own source files (any edit is a miss), every ``JAXPLAN_*`` environment variable
-  (``JAXPLAN_VIN_REFERENCE`` changes the network) and the JAX flags that change a trace.
+- ``fingerprint(module)``: JAX's and jaxlib's versions, the backend, the device kind, the digest
+  of the jaxplan source the program can run (``source_digest``: the module that builds it and
+  every jaxplan module it imports, transitively, with the packages above them and the package's
+  data files; an edit of any of them is a miss, an edit of the reports, the experiments or the
+  CLI is not), every ``JAXPLAN_*`` environment variable (``JAXPLAN_VIN_REFERENCE`` changes the
+  network) and the JAX flags that change a trace.
 
 An entry is one pickle of the serialized ``Exported``, the outputs' pytree structure (as a
 skeleton with ``0`` leaves) and its key text; it is written atomically (``files.atomic_write``).
@@ -42,6 +45,7 @@ and replaced.
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import os
@@ -94,26 +98,71 @@ def store() -> Path | None:
     return _STORE
 
 
+PACKAGE = Path(__file__).resolve().parents[1]  # the jaxplan package folder
+
+
+def _module_file(name: str) -> Path | None:
+    """The file of jaxplan module ``name`` (a module or a package's ``__init__``), or None."""
+    path = PACKAGE.parent.joinpath(*name.split("."))
+    for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
 @functools.cache
-def source_digest() -> str:
-    """A sha256 of every file of the ``jaxplan`` package (paths and contents, ``__pycache__`` aside)."""
-    root = Path(__file__).resolve().parents[1]
+def imported_modules(name: str) -> frozenset[str]:
+    """The jaxplan modules that module ``name`` can run: itself, the packages above it and every
+    jaxplan module they import (at the top or inside a function), transitively; read from the
+    source (``ast``), nothing is imported."""
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        mod = todo.pop()
+        path = _module_file(mod)
+        if mod in seen or path is None:
+            continue
+        seen.add(mod)
+        parts = mod.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]
+        package = parts if path.name == "__init__.py" else parts[:-1]
+        for node in ast.walk(ast.parse(path.read_bytes())):
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: from the package ``level - 1`` above this one
+                    base = ".".join([*package[: len(package) - node.level + 1], *filter(None, [base])])
+                todo += [base, *(f"{base}.{a.name}" for a in node.names)]  # a name may be a submodule
+            elif isinstance(node, ast.Import):
+                todo += [a.name for a in node.names]
+    return frozenset(m for m in seen if m.split(".")[0] == PACKAGE.name)
+
+
+@functools.cache
+def source_digest(module: str | None = None) -> str:
+    """A sha256 of the jaxplan source that module ``module`` can run (``imported_modules``) and of
+    the package's files other than Python (maps), paths and contents; of every file of the package
+    when ``module`` is None or not a jaxplan module (a caller's own program)."""
+    files = [p for p in PACKAGE.rglob("*") if p.is_file() and "__pycache__" not in p.parts]
+    if module is not None and module.split(".")[0] == PACKAGE.name and _module_file(module) is not None:
+        ours = {_module_file(m) for m in imported_modules(module)}
+        files = [p for p in files if p.suffix != ".py" or p in ours]
     h = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    for path in sorted(files):
+        h.update(path.relative_to(PACKAGE).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 
-def fingerprint() -> str:
-    """What outside the program's key fixes its trace: versions, backend, jaxplan's source,
-    ``JAXPLAN_*`` variables and trace-changing JAX flags (one line of text)."""
+def fingerprint(module: str | None = None) -> str:
+    """What outside the program's key fixes its trace: versions, backend, the jaxplan source that
+    ``module`` (the one that builds the program) can run, ``JAXPLAN_*`` variables and
+    trace-changing JAX flags (one line of text)."""
     import jaxlib
 
     device = jax.local_devices()[0]
     env = sorted((k, v) for k, v in os.environ.items() if k.startswith("JAXPLAN_"))
     flags = [(name, str(getattr(jax.config, name, None))) for name in TRACE_FLAGS]
     versions = (FORMAT, jax.__version__, jaxlib.__version__, device.platform, device.device_kind)
-    return repr((*versions, source_digest(), env, flags))
+    return repr((*versions, source_digest(module), env, flags))
 
 
 @functools.cache
@@ -268,6 +317,7 @@ class ExportedProgram:
         self, key: tuple, build: Callable[[], Callable], devices: Sequence, compiler_options: dict | None = None
     ):
         self.key, self.build, self.devices = key, build, list(devices)
+        self.module = getattr(build, "__module__", None)  # whose source fixes the trace (``fingerprint``)
         self.compiler_options = compiler_options
         self._entries: dict[str, _Entry] = {}
         self._lock = threading.Lock()  # one thread traces or reads an entry; the others wait for it
@@ -301,7 +351,7 @@ class ExportedProgram:
     def _entry(self, folder: Path, args: tuple) -> tuple[_Entry, list]:
         """The entry for ``args`` (made or read on first use) and their leaves, placed."""
         leaves, in_tree = jax.tree.flatten(args)
-        text = f"{self.key!r}\n{signature(leaves, in_tree)}\n{fingerprint()}"
+        text = f"{self.key!r}\n{signature(leaves, in_tree)}\n{fingerprint(self.module)}"
         with self._lock:
             entry = self._entries.get(text)
             if entry is None:
