@@ -66,6 +66,7 @@ from jaxplan.report.compare import (
     summary_markdown,
     verdicts,
 )
+from jaxplan.report.format import seconds
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
@@ -373,8 +374,8 @@ def run_all(
                 events.extend(ev)
                 log(
                     f"{call:22s} {seeds} seeds x {rec['steps_run']} steps on {device}: compile+dispatch"
-                    f" {rec['compile_and_dispatch_s']:.1f} s ({rec['trainer_compiles']} trainer compile,"
-                    f" {rec['cache_hits']} cache hit), run {rec['run_s']:.1f} s"
+                    f" {seconds(rec['compile_and_dispatch_s'])} ({rec['trainer_compiles']} trainer compile,"
+                    f" {rec['cache_hits']} cache hit), run {seconds(rec['run_s'])}"
                 )
                 if diverged is not None:
                     log(f"{call}: {diverged}")
@@ -454,7 +455,7 @@ def _main(args, argv) -> int:
     units = make_units(configs)
 
     def log(msg: str) -> None:
-        print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", flush=True)
+        print(f"[{seconds(time.perf_counter() - t0, width=6)}] {msg}", flush=True)
 
     for note in notes:
         log(f"note: {note}")
@@ -549,8 +550,9 @@ def _main(args, argv) -> int:
         print(f"faster convergence:  {p['verdict']['faster_convergence']['text']}")
         print(f"less overestimation: {p['verdict']['less_overestimation']['text']}")
     print(
-        f"\nwrote {out}/ (summary.md, results.json, {len(doc['figures'])} figures) in {time.perf_counter() - t0:.1f} s"
-        f" (training {t['train_wall_s']:.1f} s, CPU {t['cpu_s']:.1f} s; {t['trainer_programs']} programs,"
+        f"\nwrote {out}/ (summary.md, results.json, {len(doc['figures'])} figures)"
+        f" in {seconds(time.perf_counter() - t0)}"
+        f" (training {seconds(t['train_wall_s'])}, CPU {seconds(t['cpu_s'])}; {t['trainer_programs']} programs,"
         f" {t['trainer_compiles']} trainer compiles, {t['cache_hits']} cache hits)"
     )
     return 0

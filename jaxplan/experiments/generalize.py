@@ -62,10 +62,11 @@ from jaxplan.experiments.runner import (
 )
 from jaxplan.report import generalize as report
 from jaxplan.report import generalize_figures as draw
+from jaxplan.report.format import clock, seconds
 from jaxplan.training import evaluation, loop
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
-from jaxplan.training.loggers import CSVLogger, TensorBoardLogger, clock
+from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.runtime import setup_jax
 
 # =========================================================================== cells
@@ -360,7 +361,7 @@ def run(settings: Settings, stream=None) -> Report:
         store.save(cell.filename, cell.hash, {"schema": SCHEMA, "label": cell.label, "identity": cell.identity, **body})
         results[cell.hash] = store.load(cell.filename, cell.hash)
         trained.append(cell.hash)
-        progress.finish(f"{note} ({body['timing']['wall_s']:.0f} s)")
+        progress.finish(f"{note} ({seconds(body['timing']['wall_s'], 0)})")
     progress.close()
     if jobs:
         progress.say(f"scoring {len(jobs)} trained (cell, other size) pairs for size generalization ...")

@@ -24,7 +24,7 @@ import numpy as np
 from jaxplan.env.generator import held_out_pair, random_params
 from jaxplan.env.mapset import MapSet
 from jaxplan.env.random_maps import RandomMapGridWorld
-from jaxplan.report import stats
+from jaxplan.report import format as fmt_
 from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_path, atomic_write
 from jaxplan.training.sources import map_source
@@ -33,7 +33,7 @@ TEST_SEED = 60_601  # key of the held-out maps (the trainer's validation maps us
 LEAK_CHECK_MAPS = 20_000
 RANDOM_WALKS = 8  # random-policy walks per map (the "seeds" of that baseline's intervals)
 GALLERY_QUANTILES = (0.3, 0.6, 0.85, 1.0)  # BFS-length quantiles of the gallery maps, per size
-N_BOOT = 2000
+N_BOOT = fmt_.BOOT  # bootstrap resamples (the one count, stats.DEFAULT_BOOT)
 # Difficulty buckets by BFS length from the start: [lo, hi] moves (hi None: and longer).
 BUCKETS = ((1, 2), (3, 4), (5, 6), (7, 9), (10, 13), (14, None))
 
@@ -150,7 +150,9 @@ def load_maps(path: str | os.PathLike) -> MapSet:
 
 
 def ci(values, seed: int = 0) -> dict:
-    return stats.bootstrap_ci(np.asarray(values, np.float64), "mean", n_boot=N_BOOT, seed=seed).to_dict()
+    """The mean of ``values`` (one per seed) with its 95% bootstrap interval, JSON form
+    (``jaxplan.report.format.bootstrap``; NaNs dropped)."""
+    return fmt_.bootstrap(values, "mean", seed).to_dict()
 
 
 def per_seed_rates(success, hazard, length, bfs, mask=None) -> dict[str, np.ndarray]:

@@ -24,8 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from jaxplan.errors import UsageError, one_line
+from jaxplan.report.format import clock
 from jaxplan.training.files import atomic_write
-from jaxplan.training.loggers import Chunk, clock
+from jaxplan.training.loggers import Chunk
 from jaxplan.training.runtime import default_device_count
 
 EXTRA_VERSIONS = ("chex", "matplotlib", "tensorboardX")  # beyond checkpoint.versions(): what drew the results

@@ -118,6 +118,7 @@ from jaxplan.experiments.runner import CellStore, Progress, identity_hash, prove
 from jaxplan.experiments.sweep_spec import MapSpec, SweepError, SweepSpec, parse_args, parse_map
 from jaxplan.presets import PRESETS, fit_total_steps, preset
 from jaxplan.report import sweep as tables
+from jaxplan.report.format import first_optimal_steps, label_value
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train
 from jaxplan.training.evaluation import evaluate
@@ -134,12 +135,7 @@ SCHEMA = 1  # version of the cell-file format (part of every cell hash)
 # =========================================================================== maps and cells
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:g}"
-    if isinstance(v, tuple):
-        return "x".join(str(x) for x in v) or "()"
-    return str(v)
+_fmt = label_value  # how an axis value prints in labels and cell identities (part of every cell hash)
 
 
 @dataclasses.dataclass
@@ -376,8 +372,8 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
         cell_metrics = Metrics(**met)
         diverged = diverged_rows(cell_metrics)
         rows = []
+        first = first_optimal_steps(met["greedy_optimal"], met["env_steps"])  # inf if never: None in the cell file
         for i in range(n):
-            hit = np.flatnonzero(met["greedy_optimal"][i])
             rows.append(
                 {
                     "seed": i,
@@ -386,7 +382,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
                     "length": int(ev["length"][i]),
                     **{f: _f32(ev[f][i]) for f in ("length_ratio", "success_all", "optimal_all", "hazard_all")},
                     **{f: _f32(met[f][i, -1]) for f in FINAL_FIELDS},
-                    "steps_to_optimal": int(met["env_steps"][i, hit[0]]) if hit.size else None,
+                    "steps_to_optimal": int(first[i]) if np.isfinite(first[i]) else None,
                     "diverged_row": None if diverged[i] == NEVER else int(diverged[i]),
                 }
             )

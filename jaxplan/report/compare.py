@@ -6,19 +6,19 @@ of improvement; plain-language verdicts on the paper's two claims; Figs. 4-9."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import zlib
 from pathlib import Path
 
 import numpy as np
 
 from jaxplan.config import ALGORITHMS
+from jaxplan.report import format as fmt_
 from jaxplan.report import plotting, stats
 from jaxplan.report.plotting import Paths, Series
 
 BASELINE, IMPROVED = "dqn", "double_dueling"
-N_BOOT = 2000
-NEVER = "never"
+N_BOOT = fmt_.BOOT  # bootstrap resamples (the one count, stats.DEFAULT_BOOT)
+NEVER = fmt_.NEVER
 NULL_IS_NEVER = ("first_optimal_steps",)  # in results.json, null there means "never" (censored, infinite)
 # The per-algorithm table: (key in results.json "final", column header).
 TABLE_COLUMNS = (
@@ -38,15 +38,14 @@ def _seed_for(base: int, *parts: str) -> int:
 def first_optimal(host: dict) -> np.ndarray:
     """Env steps at the first metrics row whose greedy walk is optimal; inf if never."""
     m = host["metrics"]
-    return stats.first_true_steps(m["greedy_optimal"], m["env_steps"])
+    return fmt_.first_optimal_steps(m["greedy_optimal"], m["env_steps"])
 
 
 def final_stats(host: dict, cfg, base_seed: int, who: str) -> dict:
     m, ev = host["metrics"], host["evaluation"]
-    boot = dict(n_boot=N_BOOT)
 
     def ci(x, metric, stat="mean"):
-        return stats.bootstrap_ci(x, stat, seed=_seed_for(base_seed, who, metric), **boot).to_dict()
+        return fmt_.bootstrap(x, stat, seed=_seed_for(base_seed, who, metric)).to_dict()
 
     steps = first_optimal(host)
     reached = int(np.isfinite(steps).sum())
@@ -140,23 +139,15 @@ def compare(hosts: dict, cfgs: dict, base_seed: int, preset_name: str) -> dict:
     return {"baseline": BASELINE, "improved": IMPROVED, "rows": rows}
 
 
-def _fmt_ci(ci: dict | None, digits: int = 3, none: str = "n/a") -> str:
-    if ci is None:
-        return none
-    return f"{fmt(ci['value'], digits, none)} [{fmt(ci['lo'], digits, none)}, {fmt(ci['hi'], digits, none)}]"
+def _fmt_ci(ci: dict | None, digits: int = 3, none: str = fmt_.MISSING) -> str:
+    """``value [lo, hi]`` of a JSON interval, each part by ``fmt`` (a missing part prints ``none``)."""
+    return fmt_.ci_text(ci, lambda x: fmt(x, digits, none), missing=None)
 
 
-def fmt(x, digits: int = 3, none: str = "n/a") -> str:
-    """How summary.md prints a number: ``none`` for missing (JSON null), 3 significant digits, whole env
-    steps at 1000 and above. Steps to the first optimal path print null (infinite: censored) as ``never``."""
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return none
-    x = float(x)
-    if math.isinf(x):
-        return "never" if x > 0 else "-inf"
-    if abs(x) >= 1000:
-        return f"{x:.0f}"
-    return f"{x:.{digits}g}"
+def fmt(x, digits: int = 3, none: str = fmt_.MISSING) -> str:
+    """How summary.md prints a number: ``jaxplan.report.format.number`` (``none`` for missing, 3
+    significant digits, whole env steps at 1000 and above, ``+inf`` as ``never``)."""
+    return fmt_.number(x, digits, none)
 
 
 NEGLIGIBLE = 0.01  # a bias difference whose interval lies within +-1% of V*(start) is negligible in size
@@ -386,29 +377,21 @@ def summary_markdown(doc: dict) -> str:
             f" {cfg['learning_starts']} included); V*(start) = {fmt(p['oracle']['v_star_start'], 5)},"
             f" shortest path {p['oracle']['bfs_length']} moves.",
             "",
-            "| algorithm | seeds | " + " | ".join(h for _, h in TABLE_COLUMNS) + " | reached optimal |",
-            "|---|---|" + "---|" * len(TABLE_COLUMNS) + "---|",
         ]
+        rows = []
         for alg, a in p["algorithms"].items():
-            f = a["final"]
-            cells = [_fmt_ci(f[k], none=NEVER if k in NULL_IS_NEVER else "n/a") for k, _ in TABLE_COLUMNS]
-            fo = f["first_optimal"]
-            lines.append(f"| {alg} | {a['seeds']} | " + " | ".join(cells) + f" | {fo['reached']}/{fo['n']} |")
-        lines += [
-            "",
-            f"### `{name}` preset: improved DQN (`{IMPROVED}`) vs DQN (`{BASELINE}`)",
-            "",
-            "| comparison | P(improved better) [95% CI] | mean difference improved - DQN [95% CI] |"
-            " P interval vs 0.5 |",
-            "|---|---|---|---|",
+            f, fo = a["final"], a["final"]["first_optimal"]
+            cells = [_fmt_ci(f[k], none=NEVER if k in NULL_IS_NEVER else fmt_.MISSING) for k, _ in TABLE_COLUMNS]
+            rows.append([alg, a["seeds"], *cells, f"{fo['reached']}/{fo['n']}"])
+        lines += fmt_.table_lines(["algorithm", "seeds", *(h for _, h in TABLE_COLUMNS), "reached optimal"], rows)
+        lines += ["", f"### `{name}` preset: improved DQN (`{IMPROVED}`) vs DQN (`{BASELINE}`)", ""]
+        head = ["comparison", "P(improved better) [95% CI]", "mean difference improved - DQN [95% CI]"]
+        rows = [
+            [r["label"], _fmt_ci(r["p_improved_better"]), _fmt_ci(r["difference"]), ROW_RESULT[r["status"]]]
+            for r in p["comparison"]["rows"]
         ]
-        for r in p["comparison"]["rows"]:
-            lines.append(
-                f"| {r['label']} | {_fmt_ci(r['p_improved_better'])} | {_fmt_ci(r['difference'])} |"
-                f" {ROW_RESULT[r['status']]} |"
-            )
-        lines.append("")
-    t = doc["timing"]
+        lines += [*fmt_.table_lines([*head, "P interval vs 0.5"], rows), ""]
+    t, sec = doc["timing"], fmt_.seconds
     prov = doc["provenance"]
     lines += [
         "## How the numbers are computed",
@@ -440,10 +423,10 @@ def summary_markdown(doc: dict) -> str:
         "## Run",
         "",
         f"- Command: `{doc['command']}`",
-        f"- Wall time: {t['wall_s']:.1f} s in all (training {t['train_wall_s']:.1f} s, statistics and figures"
-        f" {t['post_s']:.1f} s; CPU time {t['cpu_s']:.1f} s); {t['trainer_programs']} compiled trainer programs for"
+        f"- Wall time: {sec(t['wall_s'])} in all (training {sec(t['train_wall_s'])}, statistics and figures"
+        f" {sec(t['post_s'])}; CPU time {sec(t['cpu_s'])}); {t['trainer_programs']} compiled trainer programs for"
         f" {len(t['calls'])} training calls, {t['trainer_compiles']} trainer compiles"
-        f" ({t['cache_hits']} from the persistent cache), {t['compile_s']:.1f} s compiling.",
+        f" ({t['cache_hits']} from the persistent cache), {sec(t['compile_s'])} compiling.",
         f"- Device: {prov['device']} ({prov['platform']}; used: {', '.join(prov['devices_used'])}); jax"
         f" {prov['versions']['jax']}, jaxlib {prov['versions']['jaxlib']}, flax {prov['versions']['flax']}, optax"
         f" {prov['versions']['optax']}, numpy {prov['versions']['numpy']}; git commit `{prov['git_commit']}`"

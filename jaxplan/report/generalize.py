@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 
+from jaxplan.report import format as fmt_
 from jaxplan.report import plotting
-from jaxplan.training.loggers import clock
+from jaxplan.report.format import clock, percent
 
 # --------------------------------------------------------------------------- labels and picks
 
@@ -46,31 +47,21 @@ def _v(ci: dict | None) -> float:
     return math.nan if not ci or ci.get("value") is None else float(ci["value"])
 
 
-def _hundredfold(ci: dict | None, spec: str, unit: str) -> str:
-    """A rate's interval times 100: ``value{unit} [lo, hi]`` (``spec`` formats each number)."""
-    if not ci or ci.get("value") is None:
-        return "n/a"
-    if ci.get("lo") is None or ci.get("hi") is None or ci["lo"] == ci["hi"]:
-        return f"{100 * ci['value']:{spec}}{unit}"
-    return f"{100 * ci['value']:{spec}}{unit} [{100 * ci['lo']:{spec}}, {100 * ci['hi']:{spec}}]"
-
-
 def pct(ci: dict | None) -> str:
-    return _hundredfold(ci, ".1f", "%")
+    """A rate's JSON interval in percent, ``96.9% [95.0, 98.0]`` (the value alone when the interval
+    is a point or lacks a bound; ``n/a`` when missing)."""
+    return fmt_.ci_text(ci, lambda x: percent(x, unit=""), unit="%", point_if_tight=True)
 
 
 def _points(ci: dict | None) -> str:
     """A difference of rates in percentage points, signed, with its interval."""
-    return _hundredfold(ci, "+.1f", "")
+    return fmt_.ci_text(ci, lambda x: percent(x, unit="", sign=True), point_if_tight=True)
 
 
 def fmt_ci(ci: dict | None, digits: int = 2) -> str:
-    if not ci or ci.get("value") is None:
-        return "n/a"
-    v, lo, hi = ci["value"], ci["lo"], ci["hi"]
-    if lo is None or hi is None or lo == hi:
-        return f"{v:.{digits}f}"
-    return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+    """A JSON interval with ``digits`` decimals, ``1.05 [1.00, 1.10]`` (the value alone when the
+    interval is a point or lacks a bound; ``n/a`` when missing)."""
+    return fmt_.ci_text(ci, lambda x: fmt_.fixed(x, digits), point_if_tight=True)
 
 
 # --------------------------------------------------------------------------- summary.md
@@ -82,7 +73,7 @@ def _verdict_lines(doc: dict) -> list[str]:
     target_entry = doc["sizes"].get(t["size"])
     head = (
         f"**Target** (held-out {t['size']} maps: the best algorithm reaches the goal on at least"
-        f" {100 * t['success']:.0f}% of maps with a mean path length within {t['length_ratio']}x of BFS): "
+        f" {percent(t['success'], 0)} of maps with a mean path length within {t['length_ratio']}x of BFS): "
     )
     if not target_entry or "best" not in target_entry:
         lines.append(head + f"**not evaluated** in this run ({t['size']} not trained).")
@@ -113,15 +104,17 @@ def _verdict_lines(doc: dict) -> list[str]:
         if paper:
             text += f" and {pct(paper[1]['success'])} for the paper's fixed-map agent ({alg_label(paper[0])})"
         if clear:
-            gen.append(text + f": {100 * margin:+.1f} points over the random policy.")
+            gen.append(text + f": {percent(margin, unit='', sign=True)} points over the random policy.")
         else:
-            nogen.append(text + f": no clear margin over the random policy ({100 * margin:+.1f} points).")
+            nogen.append(
+                text + f": no clear margin over the random policy ({percent(margin, unit='', sign=True)} points)."
+            )
         if paper:
             p = paper[1]
             nogen.append(
                 f"{name}: the paper's fixed-map agent ({alg_label(paper[0])}, trained on {doc['baseline_map']} alone)"
                 f" walks"
-                f" its own map's shortest path for {100 * p['own_map_optimal']:.0f}% of seeds but reaches the goal on"
+                f" its own map's shortest path for {percent(p['own_map_optimal'], 0)} of seeds but reaches the goal on"
                 f" only {pct(p['success'])} of held-out maps: it observes only its own cell, so on a new map it"
                 " replays the route of the map it learned (memorisation, not planning)."
             )
@@ -190,10 +183,10 @@ def _limits_lines(doc: dict) -> list[str]:
         tr = d["training_episode_success_last"]
         lines.append(
             f"  - exploration: epsilon anneals 1 -> {d['epsilon_final']:.2f}"
-            f" over {100 * doc['recipe']['eps_fraction']:.0f}% of training; in the last 10% of rows, {pct(tr)} of the"
+            f" over {percent(doc['recipe']['eps_fraction'], 0)} of training; in the last 10% of rows, {pct(tr)} of the"
             " epsilon-greedy training episodes reached the goal;"
-            f" {100 * (d['fresh_maps_mean'] or 0):.0f}% of episodes started on a map never used before"
-            f" (min over rows {100 * (d['fresh_maps_min'] or 0):.0f}%)."
+            f" {percent(d['fresh_maps_mean'] or 0, 0)} of episodes started on a map never used before"
+            f" (min over rows {percent(d['fresh_maps_min'] or 0, 0)})."
         )
         if _v(tr) < _v(a["success"]) - 0.1:
             causes.append("exploration")
@@ -208,32 +201,25 @@ def _limits_lines(doc: dict) -> list[str]:
 
 
 def _table(e: dict) -> list[str]:
-    rows = [
-        "| agent | success | success per seed | shortest path | hazard hit | path length / BFS (reached) | success:"
-        " fresh training-split maps | success: maps trained on |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    head = ["agent", "success", "success per seed", "shortest path", "hazard hit", "path length / BFS (reached)"]
+    head += ["success: fresh training-split maps", "success: maps trained on"]
+    rows = []
     for alg, a in e["algorithms"].items():
         fresh = (a.get("fresh_train_maps") or {}).get("success")
         seen = (a.get("seen_maps") or {}).get("success")
-        per_seed = ", ".join("n/a" if v is None else f"{100 * v:.1f}" for v in a["per_seed"]["success"])
-        rows.append(
-            f"| {alg_label(alg)} | {pct(a['success'])} | {per_seed} | {pct(a['optimal'])} | {pct(a['hazard'])} |"
-            f" {fmt_ci(a['length_ratio'], 3)} | {pct(fresh)} | {pct(seen)} |"
-        )
+        per_seed = ", ".join(percent(v, unit="") for v in a["per_seed"]["success"])
+        rows.append([alg_label(alg), pct(a["success"]), per_seed, pct(a["optimal"]), pct(a["hazard"])])
+        rows[-1] += [fmt_ci(a["length_ratio"], 3), pct(fresh), pct(seen)]
+    na = fmt_.MISSING
     for label, summ, _, _ in with_baselines(e)[len(e["algorithms"]) :]:
-        rows.append(
-            f"| {label} | {pct(summ['success'])} | | {pct(summ['optimal'])} | {pct(summ['hazard'])} |"
-            f" {fmt_ci(summ['length_ratio'], 3)} | n/a | n/a |"
-        )
+        rows.append([label, pct(summ["success"]), "", pct(summ["optimal"]), pct(summ["hazard"])])
+        rows[-1] += [fmt_ci(summ["length_ratio"], 3), na, na]
     for alg, p in (e["baselines"].get("paper_fixed_map") or {}).items():
         if best_paper(e) and alg == best_paper(e)[0]:
             continue
-        rows.append(
-            f"| paper's fixed-map agent ({alg_label(alg)}) | {pct(p['success'])} | | {pct(p['optimal'])} |"
-            f" {pct(p['hazard'])} | {fmt_ci(p['length_ratio'], 3)} | n/a | n/a |"
-        )
-    return rows
+        rows.append([f"paper's fixed-map agent ({alg_label(alg)})", pct(p["success"]), "", pct(p["optimal"])])
+        rows[-1] += [pct(p["hazard"]), fmt_ci(p["length_ratio"], 3), na, na]
+    return fmt_.table_lines(head, rows)
 
 
 def _kept_lines(e: dict) -> list[str]:
@@ -243,7 +229,7 @@ def _kept_lines(e: dict) -> list[str]:
         k = a.get("kept_policy")
         if not k:
             continue
-        last = ", ".join(f"{100 * v:.1f}" for v in k["last_row_per_seed"])
+        last = ", ".join(percent(v, unit="") for v in k["last_row_per_seed"])
         steps = ", ".join(f"{v / 1000:g}k" for v in k["env_steps"])
         lines.append(
             f"- {alg_label(alg)}: kept the rows ending at {steps} env steps; the last row's policy would reach"
@@ -265,17 +251,14 @@ def _bucket_table(e: dict) -> list[str]:
     if not agents:
         return []
     buckets = agents[0][1]["buckets"]
-    rows = [
-        "| BFS length | maps | " + " | ".join(label for label, *_ in agents) + " |",
-        "|---|---|" + "---|" * len(agents),
-    ]
+    rows = []
     for k, b in enumerate(buckets):
         cells = []
         for _, summ, _, _ in agents:
             r = summ["buckets"][k] if k < len(summ["buckets"]) else None
-            cells.append(pct(r["success"]) if r else "n/a")
-        rows.append(f"| {b['bucket']} | {b['maps']} | " + " | ".join(cells) + " |")
-    return rows
+            cells.append(pct(r["success"]) if r else fmt_.MISSING)
+        rows.append([b["bucket"], b["maps"], *cells])
+    return fmt_.table_lines(["BFS length", "maps", *(label for label, *_ in agents)], rows)
 
 
 # Published figures for planning networks on random grid maps, trained by imitation of shortest paths
@@ -289,21 +272,15 @@ ANCHORS = (
 
 def _anchor_lines(doc: dict) -> list[str]:
     """The published anchors beside this run's best success per trained size."""
-    lines = [
-        "## Published anchors (another training regime)",
-        "",
-        "| agent | trained by | map size | reported |",
-        "|---|---|---|---|",
-        *(f"| {who} | {how} | {size} | {what} |" for who, how, size, what in ANCHORS),
-    ]
+    rows = [list(anchor) for anchor in ANCHORS]
     for name, e in doc["sizes"].items():
         if "best" in e:
             b = e["best"]
-            lines.append(
-                f"| this run: {alg_label(b['algorithm'])} ({doc['recipe']['network']}) | reward alone (DQN family)"
-                f" | {name} | {pct(b['success'])} success, {pct(e['algorithms'][b['algorithm']]['optimal'])} optimal |"
-            )
-    return [*lines, ""]
+            rows.append([f"this run: {alg_label(b['algorithm'])} ({doc['recipe']['network']})"])
+            rows[-1] += ["reward alone (DQN family)", name]
+            rows[-1].append(f"{pct(b['success'])} success, {pct(e['algorithms'][b['algorithm']]['optimal'])} optimal")
+    head = ["agent", "trained by", "map size", "reported"]
+    return ["## Published anchors (another training regime)", "", *fmt_.table_lines(head, rows), ""]
 
 
 def cell_count(size: str) -> int:
@@ -339,20 +316,20 @@ def _size_generalization_lines(doc: dict) -> list[str]:
         + (", ".join(doc.get("eval_sizes", {})) or "none")
         + ".",
         "",
-        "| trained on | algorithm | " + " | ".join(names) + " |",
-        "|---|---|" + "---|" * len(names),
     ]
+    rows = []
     for size, by_alg in sg.items():
         for alg, row in by_alg.items():
             cells = []
             for n in names:
                 r = row.get(n)
-                text = "n/a" if r is None else f"{pct(r['success'])} ({fmt_ci(r['length_ratio'], 3)}x)"
+                text = fmt_.MISSING if r is None else f"{pct(r['success'])} ({fmt_ci(r['length_ratio'], 3)}x)"
                 cells.append(f"**{text}**" if r and r["trained_on"] else text)
-            lines.append(f"| {trained_label(doc, size)} | {alg_label(alg)} | " + " | ".join(cells) + " |")
-    lines.append("| | random walk (H*W moves) | " + " | ".join(pct(walk[n]["success"]) for n in names) + " |")
+            rows.append([trained_label(doc, size), alg_label(alg), *cells])
+    rows.append(["", "random walk (H*W moves)", *(pct(walk[n]["success"]) for n in names)])
+    lines += fmt_.table_lines(["trained on", "algorithm", *names], rows)
     per_seed = [
-        f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(f"{100 * v:.1f}%" for v in r["per_seed_success"])
+        f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(percent(v) for v in r["per_seed_success"])
         for size, by_alg in sg.items()
         for alg, row in by_alg.items()
         for n, r in row.items()
@@ -400,7 +377,7 @@ def summary_markdown(doc: dict) -> str:
         + f" discount {doc['recipe']['discount']}, hard target copy every {doc['recipe']['target_env_steps']:,} env"
         f" steps, buffer {doc['recipe']['buffer_size']:,}, batch {doc['recipe']['batch_size']}, one update per"
         f" {', '.join(f'{v} env steps on {k}' for k, v in doc['recipe']['train_freq'].items())}; epsilon 1 ->"
-        f" {doc['recipe']['eps_end']} over {100 * doc['recipe']['eps_fraction']:.0f}% of training; wall bump reward"
+        f" {doc['recipe']['eps_end']} over {percent(doc['recipe']['eps_fraction'], 0)} of training; wall bump reward"
         f" {doc['shaping']['reward_bump']} (the optimal policy is unchanged). Seeds are vmapped in one program"
         " (sharded over the CPU devices)."
         + (
@@ -431,9 +408,9 @@ def summary_markdown(doc: dict) -> str:
             f" ({leak['distinct_train_maps']:,} distinct): {leak['coinciding_maps']} coincide with a held-out map"
             f" (of the trainer's {leak.get('validation_maps', 'n/a')} validation maps,"
             f" {leak.get('validation_coinciding', 'n/a')});"
-            f" {100 * leak['test_pairs_reserved']:.0f}% of held-out (start, goal) pairs are reserved for the test"
+            f" {percent(leak['test_pairs_reserved'], 0)} of held-out (start, goal) pairs are reserved for the test"
             " split,"
-            f" {100 * leak['train_pairs_reserved']:.0f}% of training pairs are.",
+            f" {percent(leak['train_pairs_reserved'], 0)} of training pairs are.",
             "",
             *_table(e),
             "",

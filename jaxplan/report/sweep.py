@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from jaxplan.report import stats
+from jaxplan.report import format as fmt_
+from jaxplan.report.format import DASH, fixed
 from jaxplan.training.files import atomic_write
 
-BOOTSTRAP_SAMPLES = 2000
+BOOTSTRAP_SAMPLES = fmt_.BOOT  # bootstrap resamples (the one count, stats.DEFAULT_BOOT)
 
 # Per-seed columns of runs.csv after the axes and ``seed``, and the aggregated ones.
 EVAL_FIELDS = ("success", "optimal", "length", "length_ratio", "success_all", "optimal_all", "hazard_all")
@@ -49,11 +50,10 @@ MD_FIELDS = ("success", "optimal", "length_ratio", "optimal_all", "bias_start", 
 CURVE_FIELDS = ("greedy_success", "greedy_optimal", "loss", "bias_mean", "bias_start")
 
 
-def bootstrap_ci(values, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0, level: float = 0.95):
+def bootstrap_ci(values, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0, level: float = fmt_.LEVEL):
     """(mean, lo, hi): the mean of the finite ``values`` and its percentile-bootstrap interval
-    (``jaxplan.report.stats``); no values give NaNs, constant values a zero-width interval."""
-    x = np.asarray(values, dtype=np.float64).ravel()
-    ci = stats.bootstrap_ci(x[np.isfinite(x)], "mean", n_boot=samples, level=level, seed=seed)
+    (``jaxplan.report.format.bootstrap``); no values give NaNs, constant values a zero-width interval."""
+    ci = fmt_.bootstrap(values, "mean", seed, finite_only=True, n_boot=samples, level=level)
     return float(ci.value), float(ci.lo), float(ci.hi)
 
 
@@ -88,27 +88,26 @@ def aggregate(cells: list, results: dict[str, dict]) -> list[dict]:
 
 
 def _num(v: float, field: str) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "–"
-    if field == "steps_to_optimal":
-        return f"{v:.0f}"
-    return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    """A number of the aggregate table: whole env steps for ``steps_to_optimal``, else
+    ``format.number``; missing prints ``DASH``."""
+    return fixed(v, 0, DASH) if field == "steps_to_optimal" else fmt_.number(v, 3, DASH)
 
 
 def markdown_table(table: list[dict], axis_names: list[str]) -> str:
-    head = [*axis_names, "n", *MD_FIELDS, "wall_s"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    """aggregate.md's table: per cell its axes, n, mean [95% CI] of each of ``MD_FIELDS`` and the
+    wall time (``format.markdown_table`` of this table type)."""
+    rows = []
     for row in table:
         cells = [str(row[a]) for a in axis_names] + [str(row["n"])]
         for f in MD_FIELDS:
             m, lo, hi = row[f"{f}_mean"], row[f"{f}_lo"], row[f"{f}_hi"]
-            text = f"{_num(m, f)} [{_num(lo, f)}, {_num(hi, f)}]" if not math.isnan(m) else "–"
+            text = fmt_.interval(m, lo, hi, lambda v, f=f: _num(v, f), missing=DASH)
             if f in ("length_ratio", "steps_to_optimal") and row[f"{f}_n"] < row["n"]:
                 text += f" (n={row[f'{f}_n']})"
             cells.append(text)
-        cells.append(f"{row['wall_s']:.1f}")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        cells.append(fixed(row["wall_s"], 1))
+        rows.append(cells)
+    return fmt_.markdown_table([*axis_names, "n", *MD_FIELDS, "wall_s"], rows)
 
 
 def _csv_value(v):
@@ -164,7 +163,7 @@ def shape_table(cells: list, results: dict[str, dict], axis_names: list[str]) ->
     kept = any("last_optimal" in r for g in groups.values() for c in g for r in results[c.hash]["rows"])
     head = ["shape", *others, "maps", "runs", "optimal", "optimal_all", "success", "budget", "steps_to_optimal"]
     head += ["diverged", "wall_s"] + (["last row: optimal", "last row: optimal_all"] if kept else [])
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    body = []
     for key, group in sorted(groups.items(), key=lambda kv: (int(kv[0][0].split("x")[0]), kv[0][1:])):
         rows = [r for c in group for r in results[c.hash]["rows"]]
         optimal = bootstrap_ci([float(r["optimal"]) for r in rows])
@@ -173,19 +172,19 @@ def shape_table(cells: list, results: dict[str, dict], axis_names: list[str]) ->
         budget = str(budgets[0]) if len(budgets) == 1 else f"{budgets[0]}-{budgets[-1]}"
         diverged = sum(r.get("diverged_row") is not None for r in rows)
         cols = [*map(str, key), str(len(group)), str(len(rows))]
-        cols.append(f"{optimal[0]:.3f} [{optimal[1]:.3f}, {optimal[2]:.3f}]")
-        cols.append(f"{np.mean([r['optimal_all'] for r in rows]):.3f}")
-        cols.append(f"{np.mean([float(r['success']) for r in rows]):.3f}")
+        cols.append(fmt_.interval(*optimal, lambda v: fixed(v, 3, DASH), missing=DASH))
+        cols.append(fixed(np.mean([r["optimal_all"] for r in rows]), 3))
+        cols.append(fixed(np.mean([float(r["success"]) for r in rows]), 3))
         cols.append(budget)
-        cols.append(f"{np.median(steps):.0f} (n={len(steps)})" if steps else "–")
+        cols.append(f"{fixed(np.median(steps), 0)} (n={len(steps)})" if steps else DASH)
         cols.append(str(diverged))
-        cols.append(f"{sum(results[c.hash]['timing']['wall_s'] for c in group):.1f}")
-        if kept:  # keep_best: the last row's policy beside the kept one ("–" for runs without it)
+        cols.append(fixed(sum(results[c.hash]["timing"]["wall_s"] for c in group), 1))
+        if kept:  # keep_best: the last row's policy beside the kept one (DASH for runs without it)
             last = [r for r in rows if "last_optimal" in r]
-            cols.append(f"{np.mean([float(r['last_optimal']) for r in last]):.3f}" if last else "–")
-            cols.append(f"{np.mean([r['last_optimal_all'] for r in last]):.3f}" if last else "–")
-        lines.append("| " + " | ".join(cols) + " |")
-    return "\n".join(lines) + "\n"
+            cols.append(fixed(np.mean([float(r["last_optimal"]) for r in last]), 3) if last else DASH)
+            cols.append(fixed(np.mean([r["last_optimal_all"] for r in last]), 3) if last else DASH)
+        body.append(cols)
+    return fmt_.markdown_table(head, body)
 
 
 def _variant(row_or_cell_axes: dict, axis_names: list[str]) -> str:
