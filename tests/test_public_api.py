@@ -57,7 +57,7 @@ def test_the_version_is_the_changelogs_newest():
     import jaxplan
 
     changelog = (pathlib.Path(__file__).resolve().parents[1] / "CHANGELOG.md").read_text()
-    newest = next(line for line in changelog.splitlines() if line.startswith("## "))
+    newest = next(line for line in changelog.splitlines() if line.startswith("## ") and line != "## Unreleased")
     assert newest.startswith(f"## {jaxplan.__version__} ("), newest
 
 

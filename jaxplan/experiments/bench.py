@@ -39,12 +39,12 @@ from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
 from jaxplan.presets import preset
-from jaxplan.training import loop
-from jaxplan.training.driver import loop_program, resolve_devices, shard_seeds
+from jaxplan.training import lanes, loop
+from jaxplan.training.driver import loop_program
 from jaxplan.training.exported import NO_EXECUTABLES_ENV
 from jaxplan.training.files import atomic_write
-from jaxplan.training.programs import XLA_DEFAULTS_ENV
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
+from jaxplan.training.xla import XLA_DEFAULTS_ENV, compiler_options
 
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
@@ -187,7 +187,7 @@ def run_one(
         overrides["buffer_size"] = base.buffer_size * 4
     config = bench_config(preset_name, map_name, **overrides)
     total = config.total_steps
-    mesh = resolve_devices(devices)
+    mesh = lanes.resolve_devices(devices)
 
     if kind == "gemm":
         rate = gemm_rate()
@@ -247,29 +247,29 @@ def run_one(
             (_, _), rewards = jax.lax.scan(step, (state, key), None, length=total)
             return rewards.sum()
 
-        fn = shard_seeds(jax.vmap(rollout), mesh, num_args=2)
-        _, env_batch = loop.batch_inputs(config, seeds)
-        keys = loop.seed_keys(0, seeds)
+        fn = lanes.shard_seeds(jax.vmap(rollout), mesh, num_args=2)
+        _, env_batch = lanes.batch_inputs(config, seeds)
+        keys = lanes.seed_keys(0, seeds)
         t0 = time.perf_counter()
         jax.block_until_ready(fn(keys, env_batch))
         compile_s = time.perf_counter() - t0
-        run_s = median_seconds(lambda r: functools.partial(fn, loop.seed_keys(r + 1, seeds), env_batch), repeats)
+        run_s = median_seconds(lambda r: functools.partial(fn, lanes.seed_keys(r + 1, seeds), env_batch), repeats)
         return dict(compile_s=compile_s, run_s=run_s, env_steps=seeds * total, updates=0)
 
-    hp, ep = loop.batch_inputs(config, seeds)
+    hp, ep = lanes.batch_inputs(config, seeds)
     if kind == "pure":  # the README's way to reuse the trainer: defaults closed over, keys only
-        fn = jax.jit(jax.vmap(loop.make_train(config)), compiler_options=loop.compiler_options(config))
+        fn = jax.jit(jax.vmap(loop.make_train(config)), compiler_options=compiler_options(config))
         args = ()
     else:
         fn = loop_program(config, "train", mesh)  # the driver's one-shot program
         args = (hp, ep)
-    keys = loop.seed_keys(0, seeds)
+    keys = lanes.seed_keys(0, seeds)
     t_start = time.perf_counter()
     lowered = fn.lower(keys, *args)
     t_lowered = time.perf_counter()
     compiled = lowered.compile()
     t_compiled = time.perf_counter()
-    run_s = median_seconds(lambda r: functools.partial(compiled, loop.seed_keys(r + 1, seeds), *args), repeats)
+    run_s = median_seconds(lambda r: functools.partial(compiled, lanes.seed_keys(r + 1, seeds), *args), repeats)
     updates = seeds * config.num_rows * config.updates_per_row
     return dict(
         compile_s=t_compiled - t_start,

@@ -70,8 +70,8 @@ from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.outcome import SolvedStop, divergence_report
-from jaxplan.training.programs import compile_events
 from jaxplan.training.runtime import setup_jax
+from jaxplan.training.xla import compile_events
 
 PROG = "compare.py"
 PRESETS = ("paper", "default")

@@ -123,12 +123,12 @@ from jaxplan.training.driver import train
 from jaxplan.training.evaluation import evaluate
 from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
+from jaxplan.training.lanes import seed_keys
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
-from jaxplan.training.loop import seed_keys
 from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
-from jaxplan.training.programs import compile_events
 from jaxplan.training.runtime import setup_jax
 from jaxplan.training.state import Metrics
+from jaxplan.training.xla import compile_events
 
 SCHEMA = 1  # version of the cell-file format (part of every cell hash)
 # =========================================================================== maps and cells

@@ -1,14 +1,15 @@
-"""Training: the fused loop (``loop``), its named pytrees (``state``), map sources, the one
-driver (``driver.train``: pads and shards seeds, chunks, checkpoints, logs, evaluates),
-checkpoints, loggers, devices and the multi-process runner."""
+"""Training: the fused loop (``loop``), its named pytrees (``state``), map sources, keys and the
+seed axis (``lanes``), the XLA options (``xla``), the one driver (``driver.train``: one program,
+or chunks with checkpoints and loggers), checkpoints, loggers, devices and the multi-process
+runner."""
 
 from jaxplan.training import programs
 from jaxplan.training.driver import check_fits, train
 from jaxplan.training.evaluation import evaluate, evaluate_on_maps, evaluate_result
+from jaxplan.training.lanes import batch_inputs, seed_keys
 from jaxplan.training.loggers import Chunk, CSVLogger, ProgressLogger, TensorBoardLogger
 from jaxplan.training.loop import (
     act,
-    batch_inputs,
     evaluate_maps,
     init,
     learn,
@@ -17,7 +18,6 @@ from jaxplan.training.loop import (
     row,
     row_noise,
     run,
-    seed_keys,
     train_one,
 )
 from jaxplan.training.outcome import SolvedStop, diverged_rows, solved_rows

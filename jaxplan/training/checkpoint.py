@@ -42,6 +42,7 @@ from flax import serialization
 from jaxplan.config import Config, HyperParams
 from jaxplan.training import loop
 from jaxplan.training.files import atomic_write, is_temporary
+from jaxplan.training.lanes import batch_inputs, seed_keys
 from jaxplan.training.state import Metrics, TrainState
 
 FORMAT = 1
@@ -454,8 +455,8 @@ def save_model(out_dir: str | os.PathLike, state: TrainState, metrics: Metrics, 
 
 def template_state(config: Config, seeds: int) -> TrainState:
     """The batched ``TrainState`` of ``config`` as shapes and dtypes (``jax.eval_shape``, no compile)."""
-    hp, ep = loop.batch_inputs(config, seeds)
-    return jax.eval_shape(jax.vmap(functools.partial(loop.init, config)), loop.seed_keys(0, seeds), hp, ep)
+    hp, ep = batch_inputs(config, seeds)
+    return jax.eval_shape(jax.vmap(functools.partial(loop.init, config)), seed_keys(0, seeds), hp, ep)
 
 
 def load_run(path: str | os.PathLike) -> SavedRun:

@@ -32,7 +32,7 @@ from jaxplan.presets import preset
 from jaxplan.training.checkpoint import keys_to_data
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
-from jaxplan.training.loop import seed_keys
+from jaxplan.training.lanes import seed_keys
 from jaxplan.training.state import TrainResult
 
 ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")

@@ -2,20 +2,23 @@
 generalization, the multi-process runner and the bench all train through ``train`` here.
 
 ``train(config, seeds)`` broadcasts single hyperparameters and env params to every seed, pads
-the seed axis to a multiple of the devices and shards it over them (``jax.shard_map`` on a
-``seeds`` mesh axis; padded runs are copies of the first and are dropped), then runs either
+the seed axis to a multiple of the devices and shards it over them (``jaxplan.training.lanes``:
+``jax.shard_map`` on a ``seeds`` mesh axis; padded runs are copies of the first and are
+dropped), then takes one of two paths:
 
-- one compiled program for the whole run (``loop.train_one`` vmapped), when nothing needs to
-  happen between rows; or
-- ``init``, then ``run`` in chunks of ``chunk_rows`` metrics rows, then ``evaluate`` (three
-  programs, plus one for a shorter last chunk), with a checkpoint and every logger after each
-  chunk. A resumed run equals an uninterrupted one bitwise (the same programs). Chunked and
-  one-shot runs are the same scan bodies. For the paper preset (its small layers unrolled into
-  multiply-adds) they agree bitwise (measured, pinned in ``tests/test_pinned.py``); for wider
-  networks (the default 64x64 MLP, the value iteration network) XLA fuses the whole-run
-  program differently from the separate ones and the floats differ in their last bits, while
-  runs of separate programs agree with each other whatever the chunk size (measured in
-  ``tests/test_outcome.py``: row by row, in chunks of 4, resumed).
+- ``train_one_shot``: one compiled program for the whole run (``loop.train_one`` vmapped), when
+  nothing needs to happen between rows; or
+- ``train_chunked``: ``init``, then ``run`` in chunks of ``chunk_rows`` metrics rows, then
+  ``evaluate`` (three programs, plus one for a shorter last chunk), with a checkpoint in the
+  ``RunFolder`` (when there is one) and every logger after each chunk.
+
+A resumed run equals an uninterrupted one bitwise (the same programs). Chunked and one-shot
+runs are the same scan bodies. For the paper preset (its small layers unrolled into
+multiply-adds) they agree bitwise (measured, pinned in ``tests/test_pinned.py``); for wider
+networks (the default 64x64 MLP, the value iteration network) XLA fuses the whole-run program
+differently from the separate ones and the floats differ in their last bits, while runs of
+separate programs agree with each other whatever the chunk size (measured in
+``tests/test_outcome.py``: row by row, in chunks of 4, resumed).
 
 With a stop rule (``outcome.SolvedStop``) the rows run one at a time and the run ends at the
 first row where every seed is solved; the rule only reads the rows, it never changes them.
@@ -28,8 +31,10 @@ form is kept on disk, so a later process skips tracing; the outputs are bitwise 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -45,51 +50,32 @@ from jaxplan.errors import UsageError
 from jaxplan.training import checkpoint as ckpt
 from jaxplan.training import loop, outcome
 from jaxplan.training.exported import stored_program
+
+# The lane helpers lived here until 0.2.0: ``driver.resolve_devices`` etc. still resolve.
+from jaxplan.training.lanes import (  # noqa: F401
+    LaneInputs,
+    batch_inputs,
+    pad_lanes,
+    padded_lanes,
+    resolve_devices,
+    run_devices,
+    seed_keys,
+    shard_seeds,
+    trim_lanes,
+)
 from jaxplan.training.loggers import Chunk, CSVLogger, Logger
 from jaxplan.training.memory import memory_problems
 from jaxplan.training.outcome import SolvedStop
-from jaxplan.training.state import Metrics, TrainResult
+from jaxplan.training.state import Metrics, TrainResult, TrainState
+from jaxplan.training.xla import compiler_options
 
 DEFAULT_CHUNKS = 8  # chunks of a checkpointed or logged run when ``chunk_rows`` is not given
-
-
-def resolve_devices(devices: int | Sequence | None = None) -> list:
-    """``None``: every local device; ``n``: the first ``n``; or a sequence of devices."""
-    local = jax.local_devices()
-    if devices is None:
-        return local
-    if isinstance(devices, bool):
-        raise ValueError(f"devices: {devices!r}; rule: a device count or a list of devices")
-    if isinstance(devices, int):
-        if not 1 <= devices <= len(local):
-            raise ValueError(f"devices: {devices}; rule: 1 <= devices <= {len(local)} (the local devices)")
-        return local[:devices]
-    devices = list(devices)
-    if not devices:
-        raise ValueError("devices: an empty list; rule: at least one device")
-    return devices
-
-
-def shard_seeds(batched_fn: Callable, devices: Sequence, num_args: int) -> Callable:
-    """``jax.jit`` of a function whose ``num_args`` arguments and outputs all lead with the seed
-    axis; with several devices that axis is sharded over them (``jax.shard_map`` on a ``seeds``
-    mesh axis; the seed count must divide evenly)."""
-    if len(devices) == 1:
-        return jax.jit(batched_fn)
-    from jax.sharding import Mesh, PartitionSpec
-
-    mesh = Mesh(np.asarray(devices), ("seeds",))
-    spec = PartitionSpec("seeds")
-    # Seeds are independent: no collectives, so the varying-axis check adds nothing (and its
-    # loop-carry typing rejects the oracle's while loops over per-seed maps).
-    sharded = jax.shard_map(batched_fn, mesh=mesh, in_specs=(spec,) * num_args, out_specs=spec, check_vma=False)
-    return jax.jit(sharded)
 
 
 def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) -> Callable:
     """The vmapped (and sharded) ``train`` / ``init`` / ``run(rows)`` / ``evaluate`` / ``evaluate_on``."""
 
-    options = loop.compiler_options(config)
+    options = compiler_options(config)
 
     def build():
         if what == "train":
@@ -118,8 +104,8 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 def check_fits(config: Config, seeds: int, devices: int | Sequence | None = None) -> None:
     """A ``UsageError`` when ``seeds`` runs of ``config`` (padded to whole lanes of ``devices``, as
     ``resolve_devices`` reads it) cannot fit in the devices' memory (``memory.memory_problems``)."""
-    devices = resolve_devices(devices)[:seeds] if devices is None else resolve_devices(devices)
-    problems = memory_problems(config, -(-seeds // len(devices)) * len(devices), devices)
+    devices = run_devices(seeds, devices)
+    problems = memory_problems(config, padded_lanes(seeds, devices), devices)
     if problems:
         raise UsageError(problems[0])
 
@@ -139,26 +125,73 @@ def _positive_int(name: str, value) -> int:
     return int(value)
 
 
-def pad_lanes(tree, padded: int):
-    """Extra lanes at the end, copies of the first (their results are dropped)."""
-    if jax.tree.leaves(tree)[0].shape[0] == padded:
-        return tree
-    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], padded - x.shape[0], axis=0)]), tree)
+# --------------------------------------------------------------------------- the run folder
 
 
-def trim_lanes(tree, seeds: int, devices: Sequence):
-    """The first ``seeds`` lanes. Slicing a sharded array compiles a gather with collectives (on
-    a loaded CPU host their rendezvous can time out), so the shards are first copied to one
-    device (a transfer, no program)."""
-    if len(devices) > 1:
-        tree = jax.device_put(tree, devices[0])
-    if jax.tree.leaves(tree)[0].shape[0] == seeds:
-        return tree
-    return jax.tree.map(lambda x: x[:seeds], tree)
+@dataclasses.dataclass(frozen=True)
+class RunFolder:
+    """The folder a chunked run writes (layout: ``jaxplan.training.checkpoint``), with what every
+    write into it needs: the run's identity, its keys' PRNG implementation and how many
+    checkpoints to keep. Made by ``open``, which checks the folder before anything compiles."""
+
+    path: Path
+    spec: dict  # ``checkpoint.run_spec``: config, seeds, seed, custom-input digests; a resume must match it
+    key_impl: str  # the PRNG implementation of the run's keys (``jax.random.key_impl``), to restore them
+    keep: int = ckpt.KEEP  # checkpoints kept, the newest
+    resume: bool = False  # continue from the newest checkpoint that verifies
+
+    @classmethod
+    def open(
+        cls, path: str | os.PathLike, spec: dict, keys: Any, *, keep: int = ckpt.KEEP, resume: bool = False
+    ) -> RunFolder:
+        """Prepare ``path`` for the run ``spec`` (``checkpoint.prepare_out_dir``: refuses a resume
+        of a folder without checkpoints or of another run, and a fresh run into a used folder);
+        ``keys``: the run's (seeds,) typed keys."""
+        ckpt.prepare_out_dir(path, spec, resume)
+        return cls(Path(path), spec, str(jax.random.key_impl(keys)), keep, resume)
+
+    def restore(self, template: TrainState) -> tuple[TrainState, Metrics, int] | None:
+        """``(state, metrics, rows_done)`` of the newest checkpoint that verifies, restored into
+        ``template`` (a ``jax.eval_shape`` state of the run's seeds); ``None`` when none verifies
+        (``checkpoint.restore_run`` warns when there were some)."""
+        return ckpt.restore_run(self.path, self.spec, template)
+
+    def write_info(self) -> None:
+        """``config.json``: what the run is."""
+        ckpt.write_run_info(self.path, self.spec, self.key_impl)
+
+    def metrics_logger(self) -> CSVLogger:
+        """The logger of ``metrics.csv``: every metrics row of every seed."""
+        return CSVLogger(self.path / ckpt.METRICS_FILE)
+
+    def save_checkpoint(self, state: TrainState, history: Metrics, rows_done: int) -> Path:
+        """A checkpoint after ``rows_done`` rows (``state``: batched, host arrays of the run's
+        seeds; ``history``: every row so far); the newest ``keep`` stay. Its payload's path."""
+        return ckpt.save_checkpoint(self.path, state, history, rows_done, self.spec, self.key_impl, self.keep)
+
+    def save_model(self, state: TrainState, metrics: Metrics) -> Path:
+        """The final ``model.msgpack`` and ``config.json`` (``state``: host arrays)."""
+        return ckpt.save_model(self.path, state, metrics, self.spec, self.key_impl)
+
+
+# --------------------------------------------------------------------------- the two paths
 
 
 def _concat_metrics(parts: list[Metrics]) -> Metrics:
     return Metrics(*(np.concatenate(fields, axis=1) for fields in zip(*parts, strict=True)))
+
+
+def _host_rows(metrics: Metrics, seeds: int) -> Metrics:
+    """A compiled chunk's rows on the host, the run's seeds only: (seeds, rows) per field."""
+    return Metrics(*(np.asarray(x)[:seeds] for x in metrics))
+
+
+def _on_devices(inputs: LaneInputs, seeds: int, devices: Sequence) -> LaneInputs:
+    """``inputs`` (``seeds`` lanes) padded to whole lanes per device, and where the program runs."""
+    padded = pad_lanes(inputs, padded_lanes(seeds, devices))
+    if len(devices) == 1 and devices[0] != jax.local_devices()[0]:  # the program runs where its inputs are
+        padded = jax.device_put(padded, devices[0])
+    return padded
 
 
 def _solved(config: Config, devices: Sequence, stop: SolvedStop, state, history: Metrics, seeds: int) -> bool:
@@ -169,6 +202,105 @@ def _solved(config: Config, devices: Sequence, stop: SolvedStop, state, history:
         return True
     evaluation, _ = loop_program(config, "evaluate", devices)(state)
     return bool((np.asarray(evaluation.optimal_all)[:seeds] >= 1.0).all())
+
+
+def _next_rows(
+    config: Config, devices: Sequence, seeds: int, state, rows: int, stop: SolvedStop | None, before: list[Metrics]
+) -> tuple[Any, Metrics, bool]:
+    """Up to ``rows`` more metrics rows from the (padded) carry ``state``: ``(state, rows on the
+    host, stopped)``. Without a stop rule, one compiled chunk of ``rows``; with one, row by row
+    up to the first row where ``stop`` holds (``before``: the rows of the run before these)."""
+    if stop is None:
+        state, chunk = loop_program(config, "run", devices, rows)(state)
+        return state, _host_rows(chunk, seeds), False
+    pieces: list[Metrics] = []
+    stopped = False
+    while len(pieces) < rows and not stopped:
+        state, one = loop_program(config, "run", devices, 1)(state)
+        pieces.append(_host_rows(one, seeds))
+        stopped = _solved(config, devices, stop, state, _concat_metrics([*before, *pieces]), seeds)
+    return state, _concat_metrics(pieces), stopped
+
+
+def train_one_shot(config: Config, inputs: LaneInputs, devices: Sequence) -> TrainResult:
+    """The whole run as one compiled program (``loop.train_one`` vmapped and sharded): no chunks,
+    no checkpoint, no logger. ``inputs``: one lane per seed (``(seeds, ...)`` per leaf)."""
+    seeds = int(jnp.shape(inputs.keys)[0])
+    return trim_lanes(loop_program(config, "train", devices)(*_on_devices(inputs, seeds, devices)), seeds, devices)
+
+
+def train_chunked(
+    config: Config,
+    inputs: LaneInputs,
+    devices: Sequence,
+    *,
+    chunk_rows: int,
+    folder: RunFolder | None = None,
+    loggers: Sequence[Logger] = (),
+    stop: SolvedStop | None = None,
+) -> TrainResult:
+    """``init`` (or the ``folder``'s newest checkpoint, when it resumes), then ``chunk_rows``
+    metrics rows at a time until ``config.num_rows`` or ``stop`` (row by row then), then the
+    final evaluation. After each chunk: a checkpoint in ``folder`` and a ``Chunk`` to every
+    logger (``metrics.csv`` first, with a folder); at the end the folder's model. ``inputs``:
+    one lane per seed (``(seeds, ...)`` per leaf)."""
+    seeds = int(jnp.shape(inputs.keys)[0])
+    state, parts, rows_done = None, [], 0
+    if folder is not None and folder.resume:
+        template = jax.eval_shape(jax.vmap(functools.partial(loop.init, config)), *inputs)
+        found = folder.restore(template)
+        if found is not None:
+            state, metrics, rows_done = found
+            state = jax.device_put(state, devices[0]) if len(devices) == 1 else state
+            state = pad_lanes(state, padded_lanes(seeds, devices))
+            parts.append(metrics)
+    if state is None:
+        state = loop_program(config, "init", devices)(*_on_devices(inputs, seeds, devices))
+    if folder is not None:
+        folder.write_info()
+        loggers = [folder.metrics_logger(), *loggers]
+    resumed_from, t0 = rows_done, time.perf_counter()
+    stopped = stop is not None and bool(parts) and _solved(config, devices, stop, state, parts[0], seeds)
+    try:
+        while rows_done < config.num_rows and not stopped:
+            t_chunk = time.perf_counter()
+            rows = min(chunk_rows, config.num_rows - rows_done)
+            state, chunk, stopped = _next_rows(config, devices, seeds, state, rows, stop, parts)
+            parts.append(chunk)
+            history = _concat_metrics(parts)
+            rows = int(chunk.loss.shape[1])
+            path = None
+            if folder is not None:
+                path = folder.save_checkpoint(ckpt.host_state(state, seeds), history, rows_done + rows)
+            now = time.perf_counter()
+            info = Chunk(
+                config=config,
+                metrics=chunk,
+                row_start=rows_done,
+                num_rows=config.num_rows,
+                resumed_from=resumed_from,
+                checkpoint=path,
+                seconds=now - t_chunk,
+                elapsed=now - t0,
+                history=history,
+            )
+            rows_done += rows
+            for logger in loggers:
+                logger(info)
+    finally:
+        for logger in loggers:
+            close = getattr(logger, "close", None)
+            if close is not None:
+                close()
+    evaluation, q_table = loop_program(config, "evaluate", devices)(state)
+    state, evaluation, q_table = trim_lanes((state, evaluation, q_table), seeds, devices)
+    metrics = _concat_metrics(parts)
+    if folder is not None:
+        folder.save_model(ckpt.host_state(state), metrics)
+    return TrainResult(state=state, metrics=jax.tree.map(jnp.asarray, metrics), evaluation=evaluation, q_table=q_table)
+
+
+# --------------------------------------------------------------------------- the entry
 
 
 def train(
@@ -188,6 +320,10 @@ def train(
     stop: SolvedStop | None = None,
 ) -> TrainResult:
     """Train ``seeds`` independent runs of ``config``; a ``TrainResult`` with a leading seed axis.
+
+    Checks every argument (and that the run fits in memory) and prepares the run folder before
+    anything compiles, then runs ``train_one_shot`` when nothing happens between rows (no
+    ``chunk_rows``, ``out_dir``, ``loggers`` or ``stop``), else ``train_chunked``.
 
     Args:
       config: the run (static fields fix the program; traced ones may vary per seed).
@@ -219,9 +355,9 @@ def train(
         ``outcome.solved_rows`` says when each seed got there.
     """
     seeds = _positive_int("seeds", seeds)
-    devices = resolve_devices(devices)[:seeds] if devices is None else resolve_devices(devices)
-    hp, ep = loop.batch_inputs(config, seeds, hparams, env_params)
-    keys = loop.seed_keys(seed, seeds) if keys is None else keys
+    devices = run_devices(seeds, devices)
+    hp, ep = batch_inputs(config, seeds, hparams, env_params)
+    keys = seed_keys(seed, seeds) if keys is None else keys
     if jnp.shape(keys) != (seeds,):
         raise ValueError(f"keys: shape {jnp.shape(keys)}; rule: one typed key per seed, shape ({seeds},)")
     if chunk_rows is not None:
@@ -229,74 +365,19 @@ def train(
     if stop is not None and not isinstance(stop, SolvedStop):
         raise ValueError(f"stop: {stop!r}; rule: a jaxplan.training.outcome.SolvedStop or None")
     check_fits(config, seeds, devices)  # before any folder is made or anything compiles
-    out = Path(out_dir) if out_dir is not None else None
-    spec = ckpt.run_spec(config, seeds, seed, hparams, env_params)
-    if out is not None:
-        ckpt.prepare_out_dir(out, spec, resume)
-    elif resume:
+    if resume and out_dir is None:
         raise ValueError("resume: True without out_dir; rule: resume continues a run folder; fix: pass out_dir")
-
-    padded = -(-seeds // len(devices)) * len(devices)
-    inputs = pad_lanes((keys, hp, ep), padded)
-    if len(devices) == 1 and devices[0] != jax.local_devices()[0]:  # the program runs where its inputs are
-        inputs = jax.device_put(inputs, devices[0])
-    if chunk_rows is None and out is None and not loggers and stop is None:  # nothing between rows: one program
-        return trim_lanes(loop_program(config, "train", devices)(*inputs), seeds, devices)
-
-    chunk_rows = chunk_rows or default_chunk_rows(config.num_rows)
-    key_impl = str(jax.random.key_impl(keys))
-    state, parts, rows_done = None, [], 0
-    if out is not None and resume:
-        template = jax.eval_shape(jax.vmap(functools.partial(loop.init, config)), keys, hp, ep)
-        found = ckpt.restore_run(out, spec, template)
-        if found is not None:
-            state, metrics, rows_done = found
-            state = pad_lanes(jax.device_put(state, devices[0]) if len(devices) == 1 else state, padded)
-            parts.append(metrics)
-    if state is None:
-        state = loop_program(config, "init", devices)(*inputs)
-    if out is not None:
-        ckpt.write_run_info(out, spec, key_impl)
-        loggers = [CSVLogger(out / ckpt.METRICS_FILE), *loggers]
-    resumed_from, t0 = rows_done, time.perf_counter()
-    stopped = stop is not None and bool(parts) and _solved(config, devices, stop, state, parts[0], seeds)
-    try:
-        while rows_done < config.num_rows and not stopped:
-            t_chunk = time.perf_counter()
-            rows = min(chunk_rows, config.num_rows - rows_done)
-            if stop is None:
-                state, chunk = loop_program(config, "run", devices, rows)(state)
-                chunk = Metrics(*(np.asarray(x)[:seeds] for x in chunk))
-            else:  # row by row, to stop at the first row where every seed is solved
-                pieces: list[Metrics] = []
-                while len(pieces) < rows and not stopped:
-                    state, one = loop_program(config, "run", devices, 1)(state)
-                    pieces.append(Metrics(*(np.asarray(x)[:seeds] for x in one)))
-                    stopped = _solved(config, devices, stop, state, _concat_metrics([*parts, *pieces]), seeds)
-                chunk = _concat_metrics(pieces)
-                rows = len(pieces)
-            parts.append(chunk)
-            history = _concat_metrics(parts)
-            path = None
-            if out is not None:
-                path = ckpt.save_checkpoint(
-                    out, ckpt.host_state(state, seeds), history, rows_done + rows, spec, key_impl, keep
-                )
-            now = time.perf_counter()
-            info = Chunk(
-                config, chunk, rows_done, config.num_rows, resumed_from, path, now - t_chunk, now - t0, history
-            )
-            rows_done += rows
-            for logger in loggers:
-                logger(info)
-    finally:
-        for logger in loggers:
-            close = getattr(logger, "close", None)
-            if close is not None:
-                close()
-    evaluation, q_table = loop_program(config, "evaluate", devices)(state)
-    state, evaluation, q_table = trim_lanes((state, evaluation, q_table), seeds, devices)
-    metrics = _concat_metrics(parts)
-    if out is not None:
-        ckpt.save_model(out, ckpt.host_state(state), metrics, spec, key_impl)
-    return TrainResult(state, jax.tree.map(jnp.asarray, metrics), evaluation, q_table)
+    inputs = LaneInputs(keys=keys, hparams=hp, env_params=ep)
+    if chunk_rows is None and out_dir is None and not loggers and stop is None:  # nothing between rows
+        return train_one_shot(config, inputs, devices)
+    spec = ckpt.run_spec(config, seeds, seed, hparams, env_params)
+    folder = None if out_dir is None else RunFolder.open(out_dir, spec, keys, keep=keep, resume=resume)
+    return train_chunked(
+        config,
+        inputs,
+        devices,
+        chunk_rows=chunk_rows or default_chunk_rows(config.num_rows),
+        folder=folder,
+        loggers=loggers,
+        stop=stop,
+    )

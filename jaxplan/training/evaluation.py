@@ -17,8 +17,9 @@ from jaxplan import planning
 from jaxplan.config import Config
 from jaxplan.env.types import EnvParams
 from jaxplan.training import loop
-from jaxplan.training.driver import loop_program, pad_lanes, resolve_devices, trim_lanes
+from jaxplan.training.driver import loop_program
 from jaxplan.training.exported import stored_program
+from jaxplan.training.lanes import pad_lanes, padded_lanes, resolve_devices, trim_lanes
 from jaxplan.training.state import TrainResult, TrainState
 
 EVAL_CHUNK = 200  # maps scored per compiled call (a network forward on every cell of each map)
@@ -44,8 +45,7 @@ def evaluate(config: Config, state: TrainState, env_params: EnvParams | None = N
             env_params = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds, *jnp.shape(x))), env_params)
         args = (loop.policy_params(state), env_params)  # keep_best: the best row's network
         fn = loop_program(config, "evaluate_on", devices)
-    padded = -(-seeds // len(devices)) * len(devices)
-    return trim_lanes(fn(*pad_lanes(args, padded)), seeds, devices)
+    return trim_lanes(fn(*pad_lanes(args, padded_lanes(seeds, devices))), seeds, devices)
 
 
 def evaluate_result(config: Config, result: TrainResult) -> planning.Evaluation:

@@ -57,7 +57,8 @@ import jax
 import numpy as np
 
 from jaxplan.training.files import atomic_write
-from jaxplan.training.programs import compile_events, program
+from jaxplan.training.programs import program
+from jaxplan.training.xla import compile_events
 
 ENTRY_SUFFIX = ".jaxexport"
 EXECUTABLE_SUFFIX = ".jaxexe"  # a compiled executable beside an entry

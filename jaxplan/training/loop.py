@@ -15,7 +15,8 @@ Every step is unconditional (no ``lax.cond`` on batched predicates), so under ``
 program does only the work it needs. Everything that differs between one fixed map and a
 fresh random map per episode is asked of the config's map source (``sources.map_source``).
 ``make_train(config)`` gives a pure ``train(key)``: ``jax.jit(jax.vmap(make_train(config)))(keys)``.
-The driver (``jaxplan.training.driver``) jits, vmaps, shards, chunks and checkpoints these.
+The driver (``jaxplan.training.driver``) jits, vmaps, shards, chunks and checkpoints these;
+keys and the seed axis are ``jaxplan.training.lanes``, the XLA options ``jaxplan.training.xla``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import optax
 
 from jaxplan import planning
 from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair, small_kernels
+from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
@@ -39,9 +40,13 @@ from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
 from jaxplan.env import observation_shape, observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
-from jaxplan.training import programs
+
+# Keys and batching (``lanes``) and the compiler options (``xla``) lived here until 0.2.0: their
+# old paths (``loop.seed_keys``, ``loop.batch_inputs``, ``loop.compiler_options``, ...) still resolve.
+from jaxplan.training.lanes import as_typed_key, batch_inputs, default_env_params, seed_keys  # noqa: F401
 from jaxplan.training.sources import MapSource, map_source
 from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
+from jaxplan.training.xla import compiler_options  # noqa: F401
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
 NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
@@ -80,82 +85,6 @@ def parts(config: Config) -> Parts:
     obs_shape = observation_shape(config.obs_mode, config.map_shape)
     network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
     return Parts(network, _optimizer(config), map_source(config), obs_shape)
-
-
-@functools.lru_cache(maxsize=64)
-def _small_network(config: Config) -> bool:
-    p = parts(config)
-    return small_kernels(jax.eval_shape(p.network.init, jax.random.key(0), jnp.zeros(p.obs_shape)))
-
-
-def compiler_options(config: Config) -> dict | None:
-    """``jax.jit``'s ``compiler_options`` for ``config``'s programs: for a network of small weight
-    matrices only (``networks.small_kernels``) XLA:CPU's elemental emitters, and LLVM's -O1 on a
-    fixed map without a dueling head (faster compiles, the same outputs; measured in
-    ``programs.ELEMENTAL_EMITTERS`` and ``programs.QUICK_LLVM``), else ``None`` (XLA's defaults).
-    Pass them to your own ``jax.jit`` of ``make_train(config)`` to compile it as the driver does."""
-    if not _small_network(config):
-        return None
-    quick = {} if config.dueling or config.random_maps else programs.QUICK_LLVM
-    return programs.cpu_options(programs.ELEMENTAL_EMITTERS | quick)
-
-
-def as_typed_key(key) -> chex.PRNGKey:
-    """A typed key from a typed key, a legacy uint32 (2,) key, or an integer seed."""
-    key = jnp.asarray(key)
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
-        return key
-    if key.dtype == jnp.uint32 and key.shape == (2,):
-        return jax.random.wrap_key_data(key)
-    return jax.random.key(key)
-
-
-def seed_keys(seed: int, n: int) -> chex.PRNGKey:
-    """``n`` independent typed keys for seeds 0..n-1 of a run with base ``seed``."""
-    return jax.random.split(jax.random.key(seed), n)
-
-
-def default_env_params(config: Config):
-    """The config's map (``EnvParams``) or map distribution (``MapDistribution``)."""
-    return parts(config).source.default_params()
-
-
-def batch_inputs(config: Config, seeds: int, hparams=None, env_params=None) -> tuple[HyperParams, Any]:
-    """``(hparams, env_params)`` with the config's defaults filled in and a leading seed axis.
-
-    Leaf by leaf: a single value (the shape of the default's leaf) is broadcast to every seed;
-    a leaf already batched (``(seeds, *shape)``) passes through. Anything else, or params of
-    the wrong kind, raises a ``ValueError`` naming the leaf.
-    """
-    out = []
-    for name, given, default in (
-        ("hparams", hparams, config.hyperparams()),
-        ("env_params", env_params, default_env_params(config)),
-    ):
-        if given is None:
-            given = default
-        elif jax.tree.structure(given) != jax.tree.structure(default):  # type: ignore[operator]
-            raise ValueError(
-                f"{name}: a {type(given).__name__}; rule: {type(default).__name__} for this config"
-                + (" (a random-map config takes a MapDistribution, not maps)" if config.random_maps else "")
-            )
-        paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(default)[0]]
-
-        def batch(path, x, d, name=name):
-            shape, want = jnp.shape(x), jnp.shape(d)
-            if shape == want:
-                return jnp.broadcast_to(x, (seeds, *want))
-            if shape != (seeds, *want):
-                raise ValueError(
-                    f"{name}{path}: shape {shape}; rule: {want} for every seed, or ({seeds}, *{want}) batched"
-                )
-            return x
-
-        leaves = [
-            batch(p, x, d) for p, x, d in zip(paths, jax.tree.leaves(given), jax.tree.leaves(default), strict=True)
-        ]
-        out.append(jax.tree.unflatten(jax.tree.structure(default), leaves))
-    return out[0], out[1]
 
 
 # --------------------------------------------------------------------------- pieces
@@ -475,6 +404,7 @@ def make_train(config: Config):
     """A pure ``train(key, hparams=None, env_params=None) -> TrainResult`` for ``config``.
 
     Use it as ``jax.jit(jax.vmap(make_train(config)))(keys)``; add
-    ``compiler_options=compiler_options(config)`` to compile it as the driver does.
+    ``compiler_options=xla.compiler_options(config)`` (``jaxplan.training.xla``) to compile it
+    as the driver does.
     """
     return functools.partial(train_one, config)
