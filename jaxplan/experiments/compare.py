@@ -90,8 +90,8 @@ from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
 from jaxplan.training.outcome import divergence_report
-from jaxplan.training.programs import compile_events
 from jaxplan.training.runtime import setup_jax
+from jaxplan.training.xla import compile_events
 
 PROG = "compare.py"
 SCHEMA = "jaxplan.compare/1"
