@@ -7,88 +7,14 @@ Usage::
         [--out results/sweep] [--logdir DIR] [--dry-run] [--report-only] [--max-cells N] ...
     make sweep ARGS="--algorithms dqn,double --maps paper-5x5,seeded-8x8 --seeds 32"
 
-A *cell* is one (algorithm, map, preset, hyperparameter combination); every cell is trained
-for ``--seeds`` seeds. The axes:
-
-- ``--algorithms`` (default ``dqn,double,dueling,double_dueling,tabular``);
-- ``--maps`` (default ``paper-5x5,tutorial-4x4,maze-10x10,rooms-16x16,seeded-8x8``): preset
-  names, a path to an ASCII map file, the map suite (``suite``: every map of
-  ``jaxplan.env.suite``; ``suite-HxW``: its maps of one size; ``suite-HxW-i``: one), or ``seeded-HxW`` (optionally
-  ``seeded-HxW:walls=0.2:hazards=0.1``, the defaults of ``random_params``; ``random-HxW`` until 0.2.0): one *different*
-  random reachable map per seed, made with ``jax.vmap(random_params)`` from keys split off
-  ``--map-seed`` (default ``--seed``) and passed as batched ``env_params``; a seed keeps its
-  map for the whole run (unlike ``Config(map="random-HxW")``, which draws a fresh map every
-  episode). Seed ``i`` of every cell on a seeded map gets the same map, so algorithms are
-  compared on the same maps. The config's ``map`` field (used only for shapes and validation)
-  is an open ``H x W`` grid built here by ``open_grid``: ``S`` top-left, ``G`` bottom-right,
-  every other cell empty;
-- ``--presets`` (default ``paper,default``): ``jaxplan.presets.preset`` names;
-- ``--grid KEY=V1,V2 ...``: extra axes over any ``Config`` field; every combination is a cell.
-  Traced fields (``Config.TRACED`` and ``max_steps``) share one compiled program; other fields
-  make one program per value;
-- ``--set KEY=V ...``: overrides applied to every cell; ``--steps N`` sets ``total_steps`` per
-  cell to about ``N`` env steps, rounded so that ``total_steps - learning_starts`` is a positive
-  multiple of ``log_every`` (presets differ in ``learning_starts``, so one ``--set
-  total_steps=`` rarely suits them all).
-
-Compiles and batching: cells whose configs share ``Config.static_key`` (for example ``dqn`` and
-``double``, every ``--grid`` value of a traced field, and maps of the same shape) run in the
-same compiled program, with seeds, hyperparameters and maps stacked on one leading axis: up to
-``--cells-per-call`` cells per call (default: as many as fit ``--max-lanes`` seeds and the
-``--memory-mb`` replay-buffer budget), each call one ``jaxplan.training.driver.train`` (which
-shards the lanes over the local devices). The last call of a group is padded with copies of its
-first cell (results dropped), so every group compiles once. Seed ``i`` of every cell uses key
-``seed_keys(seed, seeds)[i]``, whatever the batching, so a cell's results do not depend on
-which cells it shared a call with. ``--chunks C`` runs each call in ``C`` chunks of the rows
-scan, so the progress bar moves within long calls; ``--logdir DIR`` writes TensorBoard event
-files and ``metrics.csv`` per cell into ``DIR/<cell label>``.
-
-Output in ``--out`` (default ``results/sweep``):
-
-- ``cells/<hash>.json``: one file per cell, written atomically (temporary file, fsync,
-  ``os.replace``) as soon as the cell is trained. The hash covers the cell's full config, its
-  map (the preset's layout, or the random-map shape, densities and map seed), the seed count,
-  the base seed and the file schema, so changing any setting makes new cells instead of mixing
-  old results in. A rerun skips cells whose file is complete and trains only the missing
-  ones; files of other settings are left alone and reported as stale, never aggregated.
-- ``runs.csv`` (and ``runs.parquet`` when ``pyarrow`` happens to be installed): one row per
-  (cell, seed): the cell's axes, ``seed``, the final greedy evaluation (``success``,
-  ``optimal``, ``length``, ``length_ratio``, ``success_all``, ``optimal_all``,
-  ``hazard_all``), the last metrics row's ``bias_mean``, ``bias_start`` and ``loss``,
-  ``steps_to_optimal`` (env steps at the first metrics row whose greedy path was optimal;
-  empty if never), ``diverged_row`` (the first metrics row with a non-finite loss or Q; empty
-  if none: such seeds are also named on stderr with a fix), ``total_steps`` (the cell's
-  budget), ``wall_s`` (the cell's share of its call's run time) and ``compile_s`` (the
-  compile time charged to that call, 0 when the program was reused).
-- ``aggregate.csv`` and ``aggregate.md``: per cell, the mean and a 95% percentile-bootstrap
-  interval over seeds of each metric (``length_ratio`` and ``steps_to_optimal`` over the seeds
-  where they are defined: successful ones, and ones that reached an optimal path).
-- ``by_shape.md``: every (map, seed) run of one map shape pooled, per algorithm, preset and
-  grid value: optimal rate with its interval, optimal rate from every free cell, budget, steps
-  to optimal, diverged runs, wall time (the map suite's table, ``make suite``).
-- ``final_rates.png`` (success and optimal-path rates per algorithm per map, with the
-  intervals as error bars) and ``curves.png`` (the greedy optimal-path rate over training).
-- ``sweep.json``: the resolved spec, every cell's hash and status, versions, device, commit.
-
-A spec file (``--spec sweep.toml`` or ``.json``) takes the same settings; flags given on the
-command line override it. Example ``sweep.toml``::
-
-    algorithms = ["dqn", "double_dueling"]
-    maps = ["paper-5x5", "seeded-8x8:walls=0.25:hazards=0.05"]
-    presets = ["paper"]
-    seeds = 32
-    seed = 0
-    steps = 10_200              # env steps per run, prefill included (rounded per preset)
-    out = "results/my-sweep"
-
-    [grid]                      # hyperparameter axes: every combination is a cell
-    lr = [1e-3, 3e-4]
-    discount = [0.9, 0.99]
-
-    [set]                       # overrides applied to every cell
-    max_steps = 50
-
-The JSON form is the same object: ``{"algorithms": ["dqn"], "grid": {"lr": [1e-3, 3e-4]}}``.
+A *cell* is one (algorithm, map, preset, hyperparameter combination), trained for ``--seeds``
+seeds; cells whose configs share ``Config.static_key`` run in one compiled program, their
+seeds, hyperparameters and maps stacked on one leading axis, and seed ``i`` of every cell uses
+key ``seed_keys(seed, seeds)[i]`` whatever the batching. Every cell is written atomically to
+``cells/<hash>.json`` as soon as it is trained, and a rerun trains only the missing ones; then
+``runs.csv``, ``aggregate.csv`` / ``.md``, ``by_shape.md``, two figures and ``sweep.json``.
+The axes, the batching, every output's columns and the spec file (TOML or JSON) are described
+in the docs (``docs/experiments.md``, "Sweep options and outputs"); the flags in ``--help``.
 
 Bad input (an unknown algorithm, map, preset or key, bad ``--grid`` syntax, a value a cell's
 config rejects) is one line on stderr and exit status 2, before anything is compiled.
