@@ -220,9 +220,6 @@ class Config:
         return d
 
 
-_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config)}  # the suggested fixes' values
-
-
 def field_names() -> tuple[str, ...]:
     """Names of the config's fields."""
     return tuple(f.name for f in dataclasses.fields(Config))

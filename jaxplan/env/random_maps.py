@@ -6,7 +6,6 @@ parameters describe the map distribution. Same gymnax 1.x contract as ``GridWorl
 
 from __future__ import annotations
 
-import re
 from typing import TYPE_CHECKING, Any
 
 import chex
@@ -18,25 +17,12 @@ from jaxplan.env import constants as C
 from jaxplan.env import prng
 from jaxplan.env.generator import SPLITS, check_shapes, random_params
 from jaxplan.env.gridworld import GridWorld, observation_shape, observe
+from jaxplan.env.map_names import RANDOM_FORMS, parse_random
 from jaxplan.env.spaces import Box, Discrete
 from jaxplan.env.types import EnvParams, EnvState
 
-_NAME = re.compile(r"random-(\d+)x(\d+)(?:-(\d+)x(\d+))?")  # random-HxW or random-hxw-HxW (whole names only)
-FORMS = (
-    "'random-HxW' (e.g. 'random-8x8') or 'random-hxw-HxW' (h..H rows and w..W cols inside an HxW frame,"
-    " e.g. 'random-4x4-8x8')"
-)
-
-
-def _parse(name: str) -> tuple[tuple[int, int], tuple[int, int]] | None:
-    """(min (h, w), frame (H, W)) of a random-map name; the min is the frame for ``random-HxW``."""
-    match = _NAME.fullmatch(name) if isinstance(name, str) else None
-    if match is None:
-        return None
-    first = (int(match.group(1)), int(match.group(2)))
-    if match.group(3) is None:
-        return first, first
-    return first, (int(match.group(3)), int(match.group(4)))
+FORMS = RANDOM_FORMS  # the random-map names (``map_names``: the whole grammar)
+_parse = parse_random
 
 
 def random_map_shape(name: str) -> tuple[int, int] | None:

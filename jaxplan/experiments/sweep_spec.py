@@ -13,8 +13,8 @@ from typing import Any
 
 from jaxplan.config import ALGORITHMS, ALIASES, Config, field_names
 from jaxplan.config_io import coerce, read_table
-from jaxplan.env import constants as C
 from jaxplan.env import suite
+from jaxplan.env.map_names import SEEDED_FORM, parse_seeded, parse_suite
 from jaxplan.env.maps import PRESETS as MAP_PRESETS
 from jaxplan.env.maps import check_map
 from jaxplan.errors import UsageError, one_line
@@ -47,10 +47,6 @@ SPEC_KEYS = (
     "logdir",
 )
 _AXIS_KEYS = {"algorithm": "--algorithms", "map": "--maps"}
-# One fixed random map per seed: seeded-HxW[:walls=P][:hazards=P]. ``random-HxW`` was its name up
-# to 0.2.0 and still works, with a warning: everywhere else (``Config.map``) it means a fresh map
-# every episode, and in 0.3.0 it will mean that here too.
-_SEEDED_RE = re.compile(r"^(seeded|random)-(\d+)x(\d+)((?::[a-z_]+=[^:]*)*)$")
 _SUITE_RE = re.compile(r"^suite(?:-(\d+)x(\d+))?$")
 
 
@@ -350,34 +346,26 @@ def parse_map(name: str) -> MapSpec:
         layout = _suite_layout(name)
         grid_map, _ = check_map(layout)
         return MapSpec(name, "file", grid_map.to_ascii(), grid_map.shape)
-    m = _SEEDED_RE.match(name)
-    if m:
-        if m.group(1) == "random":
-            warnings.warn(
-                f"map: {name!r}: a sweep's one fixed random map per seed is named seeded-HxW since 0.2.0"
-                f" (random-HxW means a fresh map every episode elsewhere, and will here in 0.3.0);"
-                f" fix: {'seeded' + name[len('random') :]}",
-                FutureWarning,
-                stacklevel=2,
-            )
-        h, w = int(m.group(2)), int(m.group(3))
-        if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE) or h * w < 2:
-            raise SweepError(f"map: {name!r}; rule: {C.MIN_SIZE} <= H, W <= {C.MAX_SIZE} with at least 2 cells")
-        opts = {"walls": 0.2, "hazards": 0.1}
-        for part in filter(None, m.group(4).split(":")):
-            key, _, value = part.partition("=")
-            if key not in opts:
-                raise SweepError(f"map: {name!r}: unknown option {key!r}; rule: walls=P and/or hazards=P")
-            try:
-                opts[key] = float(value)
-            except ValueError:
-                raise SweepError(f"map: {name!r}: {key}={value!r} is not a number") from None
-        walls, hazards = opts["walls"], opts["hazards"]
-        if not (walls >= 0.0 and hazards >= 0.0 and walls + hazards < 1.0):
-            raise SweepError(f"map: {name!r}; rule: walls >= 0, hazards >= 0, walls + hazards < 1")
-        return MapSpec(name, "random", open_grid(h, w), (h, w), walls, hazards)
-    if name.startswith(("random", "seeded")):
-        raise SweepError(f"map: {name!r}; rule: seeded-HxW[:walls=P][:hazards=P], e.g. seeded-8x8")
+    if re.fullmatch(r"random-\d+x\d+(:.*)?", name):  # the seeded maps' name up to 0.2.0
+        warnings.warn(
+            f"map: {name!r}: a sweep's one fixed random map per seed is named seeded-HxW since 0.2.0"
+            f" (random-HxW means a fresh map every episode elsewhere, and will here in 0.3.0);"
+            f" fix: {'seeded' + name[len('random') :]}",
+            FutureWarning,
+            stacklevel=2,
+        )
+        name, label = "seeded" + name[len("random") :], name
+    else:
+        label = name
+    try:
+        seeded = parse_seeded(name)
+    except ValueError as e:
+        raise SweepError(str(e).replace(repr(name), repr(label))) from None
+    if seeded is not None:
+        h, w = seeded.shape
+        return MapSpec(label, "random", open_grid(h, w), (h, w), seeded.walls, seeded.hazards)
+    if name.startswith("random"):
+        raise SweepError(f"map: {name!r}; rule: {SEEDED_FORM}")
     if name in MAP_PRESETS:
         grid_map, _ = check_map(name)
         return MapSpec(name, "preset", grid_map.to_ascii(), grid_map.shape)
@@ -394,9 +382,9 @@ def parse_map(name: str) -> MapSpec:
 
 def _suite_layout(name: str) -> str:
     """The ASCII layout of suite map ``suite-HxW-i``."""
-    m = re.match(r"^suite-(\d+)x\1-(\d+)$", name)
-    size = int(m.group(1)) if m else None
-    if m is None or size not in suite.SIZES:
+    parsed = parse_suite(name)
+    size = parsed[0] if parsed else None
+    if parsed is None or size not in suite.SIZES:
         raise SweepError(f"map: {name!r} is unknown; rule: suite-NxN-i with N in {suite.SIZES}, e.g. suite-8x8-0")
     maps = suite.named_maps((size,))
     if name not in maps:
