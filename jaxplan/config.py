@@ -38,6 +38,7 @@ __all__ = [
     "INITS",
     "LOSSES",
     "MAX_COUNT",
+    "MAX_N_STEP",
     "NETWORKS",
     "OPTIMIZERS",
     "PLANNING_NETWORKS",
@@ -60,6 +61,7 @@ INITS = ("default", "tutorial")
 # The largest count a run may have (env steps, buffer slots, widths, ...): the compiled program
 # counts in int32.
 MAX_COUNT = 2**31 - 1
+MAX_N_STEP = 1000  # the longest n-step return (each update gathers batch_size x n_step steps)
 
 
 @struct.dataclass
@@ -115,6 +117,7 @@ class Config:
     exploring_starts: bool = False  # fixed maps: training episodes after the first start at a uniform free cell
     keep_best: bool = False  # the policy kept is the best metrics row's (loop.row_score), not the last
     lr_decay_to: float = 1.0  # lr falls by a cosine to lr * lr_decay_to over the run's updates; 1 = constant
+    n_step: int = 1  # env steps per TD target (n-step returns; 1 = the one-step target)
 
     # Config fields that are traced (``HyperParams``' fields less ``double``).
     TRACED = tuple(f.name for f in dataclasses.fields(HyperParams) if f.name != "double")
@@ -309,6 +312,7 @@ RULES: tuple[Rule, ...] = (
         f"a tuple of positive integer widths up to {MAX_COUNT}",
         "hidden=64,64",
     ),
+    Rule("n_step", lambda v: _count(v) and v <= MAX_N_STEP, f"an integer in [1, {MAX_N_STEP}]", "n_step=1"),
     Rule("exploring_starts", lambda v: isinstance(v, bool), "true or false", "exploring_starts=false"),
     Rule("keep_best", lambda v: isinstance(v, bool), "true or false", "keep_best=false"),
 )
@@ -328,6 +332,11 @@ def _schedule_problems(c: Config) -> list[str]:
         p.append(
             f"learning_starts: {c.learning_starts} < batch_size {c.batch_size}; rule: the buffer"
             f" holds a batch before the first update; fix: {fix}"
+        )
+    if _count(c.n_step) and c.n_step > c.buffer_size:
+        p.append(
+            f"n_step: {c.n_step} > buffer_size {c.buffer_size}; rule: an n-step return fits in the buffer;"
+            f" fix: n_step={min(c.buffer_size, 3)}"
         )
     if c.log_every % c.train_freq:
         whole = -(-c.log_every // c.train_freq) * c.train_freq

@@ -403,3 +403,15 @@ def test_default_preset_takes_the_budget_from_the_map_and_user_fields_win():
     assert preset("dqn", "default", map=SNAKE, total_steps=51_000).discount == 0.968  # still the map's
     assert preset("dqn", "paper", map=SNAKE).total_steps == 20_200, "the paper preset is the paper's, on any map"
     assert preset("tabular", "default", map=SNAKE).total_steps == 400_001  # its own prefill of 1 step
+
+
+@pytest.mark.parametrize("value", [0, -1, 1001, 2.5, True, "3"])
+def test_n_step_is_a_count_up_to_the_maximum(value):
+    with pytest.raises(ValueError, match=r"n_step: .*rule: an integer in \[1, 1000\]; fix: e.g. n_step=1"):
+        Config(n_step=value)
+
+
+def test_n_step_fits_in_the_buffer():
+    with pytest.raises(ValueError, match="n_step: 20 > buffer_size 16; rule: an n-step return fits in the buffer"):
+        Config(n_step=20, buffer_size=16, batch_size=16)
+    assert Config(n_step=16, buffer_size=16, batch_size=16).n_step == 16

@@ -73,6 +73,22 @@ def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
     assert np.all(result.evaluation.optimal)
 
 
+@pytest.mark.xdist_group("corridor-n-step")
+def test_corridor_n_step_returns_learn_q_star():
+    """Three-step returns (``n_step=3``) on the corridor: DQN and Double DQN (one program) reach
+    Q* at the start within a tenth, as the one-step targets do, and walk the optimal path."""
+    config = _corridor_config("dqn").replace(n_step=3)
+    q_star = np.asarray(planning.value_iteration(make_params("corridor-1x4"), config.discount).q[0, 0])
+    hp = config.hyperparams()
+    double = jnp.repeat(jnp.asarray([False, True]), CORRIDOR_SEEDS)
+    hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (2 * CORRIDOR_SEEDS, *jnp.shape(x))), hp)
+    result = jaxplan.train(config, seeds=2 * CORRIDOR_SEEDS, hparams=hparams.replace(double=double))
+    assert_outputs_finite(result)
+    error = np.abs(np.asarray(result.q_table[:, 0, 0, :]) - q_star)
+    assert error.max() < 0.1, f"max |Q - Q*| at the start per seed: {error.max(-1).round(3)}"
+    assert np.all(result.evaluation.optimal)
+
+
 @functools.cache
 def _default_run(map_name: str, dueling: bool):
     """The default preset's two algorithms of one head (DQN and Double DQN, or Dueling and Double +

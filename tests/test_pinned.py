@@ -320,7 +320,7 @@ def _compare_quick(tmp_path, *args: str) -> dict:
     """``compare.py --quick --full-budget`` in a fresh process (every run trains its budget, in
     one program, as when the digests were pinned): its results.json presets, with the config
     fields and keys added since dropped (keep_best, on in the default preset's DQNs; lr_decay_to,
-    1; the env steps each run trained, its whole budget here)."""
+    1; n_step, 1; the env steps each run trained, its whole budget here)."""
     out = tmp_path / "compare"
     proc = subprocess.run(
         [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget", "--no-cache"]
@@ -336,6 +336,7 @@ def _compare_quick(tmp_path, *args: str) -> dict:
         for alg, config in preset_doc["configs"].items():
             assert config.pop("keep_best") is (name == "default" and alg != "tabular"), (name, alg)
             assert config.pop("lr_decay_to") == 1.0
+            assert config.pop("n_step") == 1
             assert preset_doc["algorithms"][alg].pop("steps_run") == config["total_steps"]
     return doc["presets"]
 

@@ -13,7 +13,7 @@ PUBLIC = {
     "jaxplan": ["Config", "HyperParams", "TrainResult", "__version__", "evaluate", "make_train", "preset", "train"],
     "jaxplan.config": [
         "ALGORITHMS", "ALIASES", "Config", "DQN_ALGORITHMS", "HyperParams", "INITS", "LOSSES", "MAX_COUNT",
-        "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "field_names",
+        "MAX_N_STEP", "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "field_names",
     ],
     "jaxplan.presets": ["BUDGET_FIELDS", "PRESETS", "fit_total_steps", "map_budget", "preset"],
     "jaxplan.config_io": ["build", "check_field", "coerce", "parse_sets", "read_table"],

@@ -3,8 +3,17 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from jaxplan.agents.replay import Transition, replay_add, replay_gather, replay_init, replay_sample, sample_slots
+from jaxplan.agents.replay import (
+    Transition,
+    n_step_gather,
+    replay_add,
+    replay_gather,
+    replay_init,
+    replay_sample,
+    sample_slots,
+)
 
 ADD = jax.jit(replay_add)
 SAMPLE = jax.jit(replay_sample, static_argnums=2)
@@ -111,3 +120,86 @@ def test_sample_slots_and_gather_match_replay_sample():
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(batch), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(got.action, slots)  # slot i holds the transition marked i
+
+
+# --------------------------------------------------------------------------- n-step transitions
+
+GAMMA = 0.9
+N_STEP = jax.jit(n_step_gather, static_argnums=2)
+
+
+def _trajectory_buffer(rewards, terminated, done, capacity=None, obs_of=lambda t: t):
+    """A buffer with episode ends holding steps t = 0..T-1 (obs t, next_obs t + 0.5)."""
+    capacity = capacity or len(rewards)
+    buf = replay_init(capacity, (1,), episode_ends=True)
+    for t, (r, term, d) in enumerate(zip(rewards, terminated, done, strict=True)):
+        step = Transition(
+            obs=jnp.full((1,), obs_of(t), jnp.float32),
+            action=jnp.int32(t % 4),
+            reward=jnp.float32(r),
+            next_obs=jnp.full((1,), obs_of(t) + 0.5, jnp.float32),
+            terminated=jnp.array(term),
+            done=jnp.array(d),
+        )
+        buf = ADD(buf, step)
+    return buf
+
+
+def test_one_step_gather_is_the_one_step_transition():
+    rewards = [0.0, 1.0, -1.0, 0.5, 0.0]
+    term = [False, True, False, True, False]
+    buf = _trajectory_buffer(rewards, term, term)
+    slots = jnp.arange(5)
+    nb = N_STEP(buf, slots, 1, jnp.float32(GAMMA))
+    one = replay_gather(buf, slots)
+    np.testing.assert_array_equal(nb.reward, one.reward)
+    np.testing.assert_array_equal(nb.next_obs, one.next_obs)
+    np.testing.assert_array_equal(nb.discount, GAMMA * (1.0 - np.asarray(term, np.float32)))
+    np.testing.assert_array_equal(nb.steps, 1)
+
+
+def test_n_step_targets_by_hand():
+    # steps 0..5; step 2 terminates (an episode end), step 4 is truncated (an end, not terminal)
+    rewards = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    term = [False, False, True, False, False, False]
+    done = [False, False, True, False, True, False]
+    buf = _trajectory_buffer(rewards, term, done, capacity=8)
+    nb = N_STEP(buf, jnp.arange(6), 3, jnp.float32(GAMMA))
+    g = GAMMA
+    np.testing.assert_allclose(
+        nb.reward, [1 + g * 2 + g * g * 3, 2 + g * 3, 3, 4 + g * 5, 5, 6], rtol=1e-6
+    )  # each stops at its episode's end; step 5 is the newest written step
+    np.testing.assert_array_equal(nb.steps, [3, 2, 1, 2, 1, 1])
+    np.testing.assert_allclose(nb.discount, [0.0, 0.0, 0.0, g * g, g, g], rtol=1e-6)  # truncation bootstraps
+    np.testing.assert_array_equal(nb.next_obs[:, 0], [2.5, 2.5, 2.5, 4.5, 4.5, 5.5])
+    np.testing.assert_array_equal(nb.obs[:, 0], np.arange(6))
+
+
+def _rlax_returns(rewards, term, values, n):
+    import rlax
+
+    discount = GAMMA * (1.0 - np.asarray(term, np.float32))
+    return np.asarray(rlax.n_step_bootstrapped_returns(jnp.asarray(rewards), jnp.asarray(discount), values, n))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+@pytest.mark.parametrize("capacity", [None, 13])  # 13: the buffer wrapped (the oldest 7 steps gone)
+def test_n_step_targets_equal_rlax(n, capacity):
+    rng = np.random.default_rng(n)
+    t_len = 20
+    rewards = rng.normal(size=t_len).astype(np.float32)
+    term = rng.random(t_len) < 0.2  # terminal steps end episodes (rlax: a zero discount)
+    buf = _trajectory_buffer(rewards, term, term, capacity=capacity, obs_of=float)
+    values = jnp.asarray(rng.normal(size=t_len).astype(np.float32))  # V(s_{t+1}) of step t
+    first = t_len - (capacity or t_len)  # the oldest step still in the buffer
+    slots = jnp.arange(first, t_len) % buf.capacity
+    nb = N_STEP(buf, slots, n, jnp.float32(GAMMA))
+    last = (np.asarray(nb.next_obs[:, 0]) - 0.5).astype(int)  # the step whose next_obs bootstraps
+    ours = np.asarray(nb.reward) + np.asarray(nb.discount) * np.asarray(values)[last]
+    theirs = _rlax_returns(rewards, term, values, n)[first:]
+    np.testing.assert_allclose(ours, theirs, rtol=1e-5, atol=1e-6)
+
+
+def test_n_step_gather_needs_episode_ends():
+    with pytest.raises(ValueError, match="episode_ends=True"):
+        n_step_gather(replay_init(4, (1,)), jnp.arange(2), 3, jnp.float32(GAMMA))

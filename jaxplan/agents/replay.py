@@ -20,6 +20,20 @@ class Transition(NamedTuple):
     reward: chex.Array  # () float32
     next_obs: chex.Array  # (*obs_shape,) float32, the pre-reset observation at episode ends
     terminated: chex.Array  # () bool; truncation is not termination (the target bootstraps)
+    # () bool, the episode's last step (terminated or truncated); kept only by buffers for
+    # n-step returns (``replay_init(..., episode_ends=True)``), else None (no leaf)
+    done: chex.Array | None = None
+
+
+class NStepBatch(NamedTuple):
+    """Transitions of up to ``n`` steps each, from ``n_step_gather``; leading axis (B,)."""
+
+    obs: chex.Array  # (B, *obs_shape) float32, s_t
+    action: chex.Array  # (B,) int32, a_t
+    reward: chex.Array  # (B,) float32, sum_{k<m} discount**k r_{t+k}
+    next_obs: chex.Array  # (B, *obs_shape) float32, s_{t+m}, the observation the target bootstraps from
+    discount: chex.Array  # (B,) float32, discount**m, 0 if step t+m-1 terminated
+    steps: chex.Array  # (B,) int32, m in [1, n]: fewer at an episode's end or the buffer's newest step
 
 
 @struct.dataclass
@@ -36,14 +50,15 @@ class Replay:
         return self.data.action.shape[0]
 
 
-def replay_init(capacity: int, obs_shape: tuple[int, ...]) -> Replay:
-    """An empty buffer."""
+def replay_init(capacity: int, obs_shape: tuple[int, ...], episode_ends: bool = False) -> Replay:
+    """An empty buffer; with ``episode_ends`` it keeps each step's ``done`` too (n-step returns)."""
     data = Transition(
         obs=jnp.zeros((capacity, *obs_shape), jnp.float32),
         action=jnp.zeros((capacity,), jnp.int32),
         reward=jnp.zeros((capacity,), jnp.float32),
         next_obs=jnp.zeros((capacity, *obs_shape), jnp.float32),
         terminated=jnp.zeros((capacity,), bool),
+        done=jnp.zeros((capacity,), bool) if episode_ends else None,
     )
     return Replay(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
@@ -73,3 +88,38 @@ def sample_slots(key: chex.PRNGKey, size: chex.Array, shape: tuple[int, ...]) ->
 def replay_gather(buffer: Replay, slots: chex.Array) -> Transition:
     """The transitions at ``slots`` (B,): each field (B, ...)."""
     return jax.tree.map(lambda store: store[slots], buffer.data)
+
+
+def n_step_gather(buffer: Replay, slots: chex.Array, n: int, discount: chex.Array) -> NStepBatch:
+    """The ``n``-step transitions that start at ``slots`` (B,) of a buffer with episode ends.
+
+    From slot ``t`` the steps ``t, t+1, ..., t+m-1`` are summed, ``m <= n`` the most that stay in
+    one episode (a step after one whose ``done`` is set is not taken) and in the buffer (none past
+    the newest written step, ``ptr - 1``): the return ``sum_k discount**k r_{t+k}``, bootstrapped
+    from ``next_obs`` of step ``t+m-1`` with ``discount**m``, or not at all (0) if that step
+    terminated. A truncated episode bootstraps from its last observation, as a one-step target
+    does. With ``n = 1`` this is the one-step transition with ``discount * (1 - terminated)``.
+    """
+    data, cap = buffer.data, buffer.capacity
+    if data.done is None:
+        raise ValueError("n_step_gather: the buffer keeps no episode ends; fix: replay_init(..., episode_ends=True)")
+    offsets = jnp.arange(n, dtype=jnp.int32)  # (n,)
+    idx = (slots[:, None] + offsets) % cap  # (B, n)
+    age = (buffer.ptr - 1 - slots) % cap  # (B,) steps written after each start
+    written = offsets <= age[:, None]  # (B, n)
+    done = data.done[idx].astype(jnp.int32)  # (B, n)
+    after_end = (jnp.cumsum(done, axis=1) - done) > 0  # an earlier step of the window ended the episode
+    taken = written & ~after_end  # (B, n), a prefix of each row (offset 0 always)
+    steps = taken.sum(axis=1).astype(jnp.int32)  # (B,) m
+    last = jnp.take_along_axis(idx, (steps - 1)[:, None], axis=1)[:, 0]  # (B,)
+    powers = discount ** offsets.astype(jnp.float32)  # (n,)
+    reward = jnp.sum(jnp.where(taken, data.reward[idx] * powers, 0.0), axis=1)
+    bootstrap = discount ** steps.astype(jnp.float32) * (1.0 - data.terminated[last].astype(jnp.float32))
+    return NStepBatch(
+        obs=data.obs[slots],
+        action=data.action[slots],
+        reward=reward,
+        next_obs=data.next_obs[last],
+        discount=bootstrap,
+        steps=steps,
+    )

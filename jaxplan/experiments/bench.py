@@ -65,7 +65,8 @@ WORKLOADS = (
     # reference (train with the value iteration network's plain steps: ``$JAXPLAN_VIN_REFERENCE``),
     # plain-dueling (train with the dueling head's ``jnp.mean`` and autodiff:
     # ``$JAXPLAN_PLAIN_DUELING``), xla-defaults (train compiled with XLA's default options:
-    # ``$JAXPLAN_XLA_DEFAULTS``), env, loop, numpy, gemm, buffer1/4
+    # ``$JAXPLAN_XLA_DEFAULTS``), a component's (train with ``COMPONENT_KINDS``' fields), env,
+    # loop, numpy, gemm, buffer1/4
     *[(f"paper-5x5/paper/{n}", "train", "paper", "paper-5x5", n, 1) for n in (1, 16, 64, 256, 1024)],
     ("paper-5x5/paper/256/pure", "pure", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/paper/256/xla-defaults", "xla-defaults", "paper", "paper-5x5", 256, 1),
@@ -95,6 +96,9 @@ WORKLOADS = (
     *[(f"env-only/{n}/2dev", "env", "paper", "paper-5x5", n, 2) for n in (256, 1024)],
     ("baseline/python-loop/1", "loop", "paper", "paper-5x5", 1, 1),
     ("baseline/numpy-loop/1", "numpy", "paper", "paper-5x5", 1, 1),
+    # components (issue: which improvement helps): each on, beside its off row above
+    ("paper-5x5/paper/256/n-step-3", "n-step-3", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/default/64/n-step-3", "n-step-3", "default", "paper-5x5", 64, 1),
     ("buffer/paper/64/x1", "buffer1", "paper", "paper-5x5", 64, 1),
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
@@ -103,6 +107,8 @@ WORKLOADS = (
 # stored-edit-*: the file of the package edited (a comment appended) after the first process:
 # one no trainer runs (the store keeps its entries) and one every trainer runs (they miss).
 EDITED = {"stored-edit-edge": "report/plotting.py", "stored-edit-core": "training/loop.py"}
+# Kinds that train with a component on: the config fields they set (the off rows are ``train``).
+COMPONENT_KINDS = {"n-step-3": {"n_step": 3}}
 WARM_KINDS = ("cached", "stored", "traced", *EDITED)  # a first process fills a fresh cache; the second is timed
 
 NAME_WIDTH = max(len(w[0]) for w in WORKLOADS)  # characters of the workload column
@@ -197,6 +203,9 @@ def run_one(
     overrides["total_steps"] = base.learning_starts + learn
     if kind == "buffer4":
         overrides["buffer_size"] = base.buffer_size * 4
+    if kind in COMPONENT_KINDS:
+        overrides.update(COMPONENT_KINDS[kind])
+        kind = "train"
     config = bench_config(preset_name, map_name, **overrides)
     total = config.total_steps
     mesh = lanes.resolve_devices(devices)
@@ -387,6 +396,7 @@ def main(argv=None) -> int:
             "train",
             "pure",
             *WARM_KINDS,
+            *COMPONENT_KINDS,
             "reference",
             "xla-defaults",
             "plain-dueling",

@@ -34,7 +34,16 @@ from jaxplan.agents.losses import td_error, td_loss
 from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
-from jaxplan.agents.replay import Replay, Transition, replay_add, replay_gather, replay_init, sample_slots
+from jaxplan.agents.replay import (
+    NStepBatch,
+    Replay,
+    Transition,
+    n_step_gather,
+    replay_add,
+    replay_gather,
+    replay_init,
+    sample_slots,
+)
 from jaxplan.carry import batched_like
 from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
 from jaxplan.env import observation_shape, observe
@@ -121,8 +130,11 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
         pos = jnp.where(done_now, free_cell(fixed, u[NOISE_PER_STEP]), env_state.pos)
         env_state = env_state.replace(pos=pos)
         obs = jnp.where(done_now, observe(config.obs_mode, pos, fixed), obs)
-    buffer = replay_add(state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated))
     done = terminated | truncated
+    ends = done if config.n_step > 1 else None  # n-step returns stop at episode ends
+    buffer = replay_add(
+        state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated, ends)
+    )
     ep_return = state.ep_return + reward
     ep_length = state.ep_length + 1
     v_here = p.source.v_star_at(state, state.env_state.pos)
@@ -158,15 +170,20 @@ def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
     return jnp.stack([index // w, index % w]).astype(jnp.int32)
 
 
-def loss(config: Config, params, target_params, batch: Transition, hparams: HyperParams) -> chex.Array:
-    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target. Each
-    ``next_obs`` must be on its ``obs``'s map, as every env transition is (``final_observation``
-    comes before the auto-reset): a planning network plans that map once for both."""
+def loss(config: Config, params, target_params, batch: Transition | NStepBatch, hparams: HyperParams) -> chex.Array:
+    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target: one-step
+    transitions (discount ``gamma * (1 - terminated)``) or n-step ones (``n_step_gather``: the
+    return and its bootstrap discount). Each ``next_obs`` must be on its ``obs``'s map, as every
+    env transition is (``final_observation`` comes before the auto-reset): a planning network
+    plans that map once for both."""
     network = parts(config).network
     q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs)  # (B, 4) each, next_obs on obs's maps
     q_t_online = jax.lax.stop_gradient(q_t_online)
     q_t_target = network.apply(target_params, batch.next_obs)  # (B, 4)
-    discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
+    if isinstance(batch, NStepBatch):
+        discount_t = batch.discount
+    else:
+        discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
     # The barrier keeps XLA from folding a constant ``double`` (``make_train``'s defaults closed
     # over): with the select folded away, XLA:CPU fused the ``paper`` trainer into a program
     # 1.6-1.9x slower (measured at 256 seeds); the values are the same either way.
@@ -178,16 +195,19 @@ def loss(config: Config, params, target_params, batch: Transition, hparams: Hype
 
 
 def learn(config: Config, state: TrainState, slots: chex.Array | None = None) -> tuple[TrainState, chex.Array]:
-    """One gradient update on the batch at replay ``slots`` (batch_size,), then the (periodic,
-    maybe soft) target update. Without ``slots``, a uniform batch is drawn with a key split
-    from ``state.key``.
+    """One gradient update on the batch at replay ``slots`` (batch_size,), each an
+    ``n_step``-step transition when ``n_step > 1``, then the (periodic, maybe soft) target
+    update. Without ``slots``, a uniform batch is drawn with a key split from ``state.key``.
     """
     hp = state.hparams
     if slots is None:
         new_key, key = jax.random.split(state.key)
         state = state.replace(key=new_key)
         slots = sample_slots(key, state.buffer.size, (config.batch_size,))
-    batch = replay_gather(state.buffer, slots)
+    if config.n_step > 1:
+        batch: Transition | NStepBatch = n_step_gather(state.buffer, slots, config.n_step, hp.discount)
+    else:
+        batch = replay_gather(state.buffer, slots)
     value, grads = jax.value_and_grad(functools.partial(loss, config))(state.params, state.target_params, batch, hp)
     direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
     lr = hp.lr if config.lr_decay_to == 1.0 else hp.lr * lr_scale(config, state.learn_steps)
@@ -317,7 +337,7 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         params=params,
         target_params=params,
         opt_state=p.tx.init(params),
-        buffer=replay_init(config.buffer_size, p.obs_shape),
+        buffer=replay_init(config.buffer_size, p.obs_shape, episode_ends=config.n_step > 1),
         env_state=env_state,
         obs=obs,
         key=key_run,
