@@ -118,6 +118,9 @@ class Config:
     keep_best: bool = False  # the policy kept is the best metrics row's (loop.row_score), not the last
     lr_decay_to: float = 1.0  # lr falls by a cosine to lr * lr_decay_to over the run's updates; 1 = constant
     n_step: int = 1  # env steps per TD target (n-step returns; 1 = the one-step target)
+    prioritized: bool = False  # proportional prioritized replay (Schaul et al., 2016)
+    priority_alpha: float = 0.6  # prioritized replay: sampling probability ~ priority ** alpha
+    priority_beta: float = 0.4  # prioritized replay: importance-weight exponent, annealed to 1 over the updates
 
     # Config fields that are traced (``HyperParams``' fields less ``double``).
     TRACED = tuple(f.name for f in dataclasses.fields(HyperParams) if f.name != "double")
@@ -313,6 +316,9 @@ RULES: tuple[Rule, ...] = (
         "hidden=64,64",
     ),
     Rule("n_step", lambda v: _count(v) and v <= MAX_N_STEP, f"an integer in [1, {MAX_N_STEP}]", "n_step=1"),
+    Rule("prioritized", lambda v: isinstance(v, bool), "true or false", "prioritized=false"),
+    Rule("priority_alpha", _within(0.0, 1.0), "0 <= priority_alpha <= 1 (0 samples uniformly)", "priority_alpha=0.6"),
+    Rule("priority_beta", _within(0.0, 1.0), "0 <= priority_beta <= 1 (annealed to 1)", "priority_beta=0.4"),
     Rule("exploring_starts", lambda v: isinstance(v, bool), "true or false", "exploring_starts=false"),
     Rule("keep_best", lambda v: isinstance(v, bool), "true or false", "keep_best=false"),
 )

@@ -415,3 +415,16 @@ def test_n_step_fits_in_the_buffer():
     with pytest.raises(ValueError, match="n_step: 20 > buffer_size 16; rule: an n-step return fits in the buffer"):
         Config(n_step=20, buffer_size=16, batch_size=16)
     assert Config(n_step=16, buffer_size=16, batch_size=16).n_step == 16
+
+
+@pytest.mark.parametrize("field", ["priority_alpha", "priority_beta"])
+@pytest.mark.parametrize("value", [-0.1, 1.5, math.nan, True])
+def test_priority_exponents_are_in_the_unit_interval(field, value):
+    with pytest.raises(ValueError, match=f"{field}: .*rule: 0 <= {field} <= 1"):
+        Config(prioritized=True, **{field: value})
+
+
+@pytest.mark.parametrize("value", ["yes", 1, None])
+def test_prioritized_is_a_bool(value):
+    with pytest.raises(ValueError, match="prioritized: .*rule: true or false"):
+        Config(prioritized=value)

@@ -73,11 +73,20 @@ def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
     assert np.all(result.evaluation.optimal)
 
 
-@pytest.mark.xdist_group("corridor-n-step")
-def test_corridor_n_step_returns_learn_q_star():
-    """Three-step returns (``n_step=3``) on the corridor: DQN and Double DQN (one program) reach
-    Q* at the start within a tenth, as the one-step targets do, and walk the optimal path."""
-    config = _corridor_config("dqn").replace(n_step=3)
+@pytest.mark.parametrize(
+    "components",
+    [
+        pytest.param({"n_step": 3}, marks=pytest.mark.xdist_group("corridor-n-step"), id="n-step"),
+        pytest.param(
+            {"n_step": 3, "prioritized": True}, marks=pytest.mark.xdist_group("corridor-per"), id="n-step-prioritized"
+        ),
+    ],
+)
+def test_corridor_components_learn_q_star(components):
+    """Three-step returns (``n_step=3``), alone and with prioritized replay, on the corridor: DQN
+    and Double DQN (one program) reach Q* at the start within a tenth, as the one-step targets
+    do, and walk the optimal path."""
+    config = _corridor_config("dqn").replace(**components)
     q_star = np.asarray(planning.value_iteration(make_params("corridor-1x4"), config.discount).q[0, 0])
     hp = config.hyperparams()
     double = jnp.repeat(jnp.asarray([False, True]), CORRIDOR_SEEDS)

@@ -7,12 +7,15 @@ import pytest
 
 from jaxplan.agents.replay import (
     Transition,
+    importance_weights,
     n_step_gather,
+    prioritized_slots,
     replay_add,
     replay_gather,
     replay_init,
     replay_sample,
     sample_slots,
+    update_priorities,
 )
 
 ADD = jax.jit(replay_add)
@@ -203,3 +206,52 @@ def test_n_step_targets_equal_rlax(n, capacity):
 def test_n_step_gather_needs_episode_ends():
     with pytest.raises(ValueError, match="episode_ends=True"):
         n_step_gather(replay_init(4, (1,)), jnp.arange(2), 3, jnp.float32(GAMMA))
+
+
+# --------------------------------------------------------------------------- prioritized replay
+
+
+def _prioritized(priorities, capacity=8):
+    """A prioritized buffer with ``len(priorities)`` transitions at those priorities (** alpha)."""
+    buf = replay_init(capacity, (1,), prioritized=True)
+    for i in range(len(priorities)):
+        buf = ADD(buf, Transition(jnp.full((1,), i, jnp.float32), jnp.int32(0), jnp.float32(0), jnp.zeros(1), False))
+    priority = jnp.zeros(capacity).at[: len(priorities)].set(jnp.asarray(priorities, jnp.float32))
+    return buf.replace(priority=priority)
+
+
+def test_prioritized_sampling_frequencies_match_the_priorities():
+    from scipy.stats import chisquare
+
+    priorities = np.array([1.0, 2.0, 3.0, 4.0, 0.5, 1.5])  # slots 6 and 7 unwritten
+    buf = _prioritized(priorities)
+    n = 200_000
+    u = jax.random.uniform(jax.random.key(7), (n,))
+    slots = np.asarray(jax.jit(prioritized_slots)(buf, u))
+    counts = np.bincount(slots, minlength=8)
+    assert counts[6:].sum() == 0  # never an unwritten slot
+    expected = n * priorities / priorities.sum()
+    stat, p_value = chisquare(counts[:6], expected)
+    assert p_value > 1e-3, (counts[:6], expected.round(), stat)
+
+
+def test_importance_weights_worked_example():
+    buf = _prioritized([1.0, 2.0, 3.0, 4.0])  # P = 0.1, 0.2, 0.3, 0.4 over N = 4 filled slots
+    w = importance_weights(buf, jnp.asarray([0, 3, 1]), jnp.float32(0.5))
+    # (N P) ** -0.5 = 0.4 ** -0.5, 1.6 ** -0.5, 0.8 ** -0.5 = 1.5811, 0.7906, 1.1180; / the largest
+    np.testing.assert_allclose(w, [1.0, 0.5, (0.8 / 0.4) ** -0.5], rtol=1e-6)
+    np.testing.assert_allclose(importance_weights(buf, jnp.asarray([0, 3]), jnp.float32(0.0)), [1.0, 1.0])
+
+
+def test_priorities_follow_td_errors_and_new_transitions_get_the_largest():
+    buf = replay_init(4, (1,), prioritized=True)
+    step = Transition(jnp.zeros(1), jnp.int32(0), jnp.float32(0), jnp.zeros(1), False)
+    buf = ADD(ADD(buf, step), step)
+    np.testing.assert_array_equal(buf.priority, [1.0, 1.0, 0.0, 0.0])  # at max_priority, 1 at first
+    buf = update_priorities(buf, jnp.asarray([0, 1]), jnp.asarray([0.5, -3.0]), 0.5)
+    np.testing.assert_allclose(buf.priority[:2], [(0.5 + 1e-6) ** 0.5, (3.0 + 1e-6) ** 0.5], rtol=1e-6)
+    assert float(buf.max_priority) == pytest.approx(3.0**0.5)
+    buf = ADD(buf, step)
+    assert float(buf.priority[2]) == float(buf.max_priority)
+    uniform = replay_init(4, (1,))
+    assert uniform.priority is None and uniform.max_priority is None  # no leaves without it

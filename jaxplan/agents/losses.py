@@ -41,11 +41,14 @@ def td_error(q_tm1, a_tm1, r_t, discount_t, q_t_target, q_t_online, double: chex
     return jnp.where(double, dbl, plain)
 
 
-def td_loss(td: chex.Array, kind: str) -> chex.Array:
-    """Mean loss over a batch of TD errors: ``"mse"`` is mean(td**2) (the tutorial's),
-    ``"huber"`` is optax's Huber with delta 1 (0.5 td**2 near zero)."""
+def td_loss(td: chex.Array, kind: str, weights: chex.Array | None = None) -> chex.Array:
+    """Mean loss over a batch of TD errors (B,): ``"mse"`` is mean(td**2) (the tutorial's),
+    ``"huber"`` is optax's Huber with delta 1 (0.5 td**2 near zero); with ``weights`` (B,) the
+    mean of each example's loss times its weight (prioritized replay's importance weights)."""
     if kind == "mse":
-        return jnp.mean(jnp.square(td))
-    if kind == "huber":
-        return jnp.mean(optax.huber_loss(td, delta=1.0))
-    raise ValueError(f"loss: {kind!r} is unknown; rule: 'mse' or 'huber'")
+        each = jnp.square(td)
+    elif kind == "huber":
+        each = optax.huber_loss(td, delta=1.0)
+    else:
+        raise ValueError(f"loss: {kind!r} is unknown; rule: 'mse' or 'huber'")
+    return jnp.mean(each if weights is None else weights * each)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import chex
 import jax
@@ -10,6 +10,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxplan.env import prng
+
+PRIORITY_EPS = 1e-6  # added to |td| so that no transition's priority is 0 (Schaul et al., 2016)
 
 
 class Transition(NamedTuple):
@@ -43,15 +45,27 @@ class Replay:
     data: Transition  # each field (capacity, ...)
     ptr: chex.Array  # () int32, next slot to write
     size: chex.Array  # () int32, number of filled slots (<= capacity)
+    # Prioritized replay only (else None, no leaf): each slot's priority raised to alpha,
+    # (|td| + PRIORITY_EPS) ** alpha, 0 while unwritten, and the largest so far (a new
+    # transition gets it; 1 at first).
+    priority: chex.Array | None = None  # (capacity,) float32
+    max_priority: chex.Array | None = None  # () float32
 
     @property
     def capacity(self) -> int:
         """Number of slots (static)."""
         return self.data.action.shape[0]
 
+    if TYPE_CHECKING:  # flax's struct.dataclass adds it
 
-def replay_init(capacity: int, obs_shape: tuple[int, ...], episode_ends: bool = False) -> Replay:
-    """An empty buffer; with ``episode_ends`` it keeps each step's ``done`` too (n-step returns)."""
+        def replace(self, **changes: Any) -> Replay: ...
+
+
+def replay_init(
+    capacity: int, obs_shape: tuple[int, ...], episode_ends: bool = False, prioritized: bool = False
+) -> Replay:
+    """An empty buffer; with ``episode_ends`` it keeps each step's ``done`` too (n-step returns),
+    with ``prioritized`` each slot's priority (``prioritized_slots``)."""
     data = Transition(
         obs=jnp.zeros((capacity, *obs_shape), jnp.float32),
         action=jnp.zeros((capacity,), jnp.int32),
@@ -60,17 +74,26 @@ def replay_init(capacity: int, obs_shape: tuple[int, ...], episode_ends: bool = 
         terminated=jnp.zeros((capacity,), bool),
         done=jnp.zeros((capacity,), bool) if episode_ends else None,
     )
-    return Replay(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+    return Replay(
+        data=data,
+        ptr=jnp.zeros((), jnp.int32),
+        size=jnp.zeros((), jnp.int32),
+        priority=jnp.zeros((capacity,), jnp.float32) if prioritized else None,
+        max_priority=jnp.ones((), jnp.float32) if prioritized else None,
+    )
 
 
 def replay_add(buffer: Replay, transition: Transition) -> Replay:
-    """Write one transition at ``ptr``, overwriting the oldest once full."""
+    """Write one transition at ``ptr``, overwriting the oldest once full (at the largest
+    priority so far, with prioritized replay)."""
     ptr = buffer.ptr
     data = jax.tree.map(lambda store, x: store.at[ptr].set(jnp.asarray(x, store.dtype)), buffer.data, transition)
     return Replay(
         data=data,
         ptr=(ptr + 1) % buffer.capacity,
         size=jnp.minimum(buffer.size + 1, buffer.capacity),
+        priority=None if buffer.priority is None else buffer.priority.at[ptr].set(buffer.max_priority),
+        max_priority=buffer.max_priority,
     )
 
 
@@ -123,3 +146,43 @@ def n_step_gather(buffer: Replay, slots: chex.Array, n: int, discount: chex.Arra
         discount=bootstrap,
         steps=steps,
     )
+
+
+# --------------------------------------------------------------------------- prioritized replay
+
+
+def _priorities(buffer: Replay) -> chex.Array:
+    if buffer.priority is None:
+        raise ValueError("prioritized replay: the buffer keeps no priorities; fix: replay_init(..., prioritized=True)")
+    return buffer.priority
+
+
+def prioritized_slots(buffer: Replay, u: chex.Array) -> chex.Array:
+    """Proportional prioritized sampling (Schaul et al., 2016): slot ``i`` of the filled ones with
+    probability ``priority[i] / sum(priority)`` (priorities already raised to alpha), one per
+    uniform of ``u`` (B,) in [0, 1), by the inverse of the priorities' running sum: int32 (B,)."""
+    priority = _priorities(buffer)
+    filled = jnp.arange(buffer.capacity) < buffer.size
+    cdf = jnp.cumsum(jnp.where(filled, priority, 0.0))  # (capacity,)
+    slots = jnp.searchsorted(cdf, u * cdf[-1], side="right")
+    return jnp.minimum(slots, jnp.maximum(buffer.size - 1, 0)).astype(jnp.int32)
+
+
+def importance_weights(buffer: Replay, slots: chex.Array, beta: chex.Array) -> chex.Array:
+    """The importance-sampling weights of prioritized ``slots`` (B,): ``(N P(i)) ** -beta`` for the
+    ``N`` filled slots and ``P(i)`` the sampling probability, divided by the batch's largest (so
+    that they only scale updates down): float32 (B,) in (0, 1]."""
+    priority = _priorities(buffer)
+    filled = jnp.arange(buffer.capacity) < buffer.size
+    total = jnp.sum(jnp.where(filled, priority, 0.0))
+    prob = priority[slots] / total
+    w = (buffer.size.astype(jnp.float32) * prob) ** -beta
+    return w / jnp.max(w)
+
+
+def update_priorities(buffer: Replay, slots: chex.Array, td: chex.Array, alpha: float) -> Replay:
+    """Set the priorities of ``slots`` (B,) from their TD errors ``td`` (B,):
+    ``(|td| + PRIORITY_EPS) ** alpha``, and raise the largest so far."""
+    new = (jnp.abs(td) + PRIORITY_EPS) ** alpha
+    priority = _priorities(buffer).at[slots].set(new)
+    return buffer.replace(priority=priority, max_priority=jnp.maximum(jnp.asarray(buffer.max_priority), jnp.max(new)))

@@ -38,11 +38,14 @@ from jaxplan.agents.replay import (
     NStepBatch,
     Replay,
     Transition,
+    importance_weights,
     n_step_gather,
+    prioritized_slots,
     replay_add,
     replay_gather,
     replay_init,
     sample_slots,
+    update_priorities,
 )
 from jaxplan.carry import batched_like
 from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
@@ -170,8 +173,10 @@ def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
     return jnp.stack([index // w, index % w]).astype(jnp.int32)
 
 
-def loss(config: Config, params, target_params, batch: Transition | NStepBatch, hparams: HyperParams) -> chex.Array:
-    """Mean TD loss of a batch (B leading) under the DQN or Double DQN target: one-step
+def td_errors(
+    config: Config, params, target_params, batch: Transition | NStepBatch, hparams: HyperParams
+) -> chex.Array:
+    """The TD errors (B,) of a batch (B leading) under the DQN or Double DQN target: one-step
     transitions (discount ``gamma * (1 - terminated)``) or n-step ones (``n_step_gather``: the
     return and its bootstrap discount). Each ``next_obs`` must be on its ``obs``'s map, as every
     env transition is (``final_observation`` comes before the auto-reset): a planning network
@@ -191,24 +196,76 @@ def loss(config: Config, params, target_params, batch: Transition | NStepBatch, 
     td = jax.vmap(td_error, in_axes=(0, 0, 0, 0, 0, 0, None))(
         q_tm1, batch.action, batch.reward, discount_t, q_t_target, q_t_online, double
     )
-    return td_loss(td, config.loss)
+    return td
 
 
-def learn(config: Config, state: TrainState, slots: chex.Array | None = None) -> tuple[TrainState, chex.Array]:
+def loss(
+    config: Config,
+    params,
+    target_params,
+    batch: Transition | NStepBatch,
+    hparams: HyperParams,
+    weights: chex.Array | None = None,
+) -> chex.Array:
+    """Mean TD loss of a batch (``td_errors``, then L2 or Huber), each example weighted by
+    ``weights`` (B,) when given (prioritized replay's importance weights)."""
+    return td_loss(td_errors(config, params, target_params, batch, hparams), config.loss, weights)
+
+
+def learn(
+    config: Config, state: TrainState, slots: chex.Array | None = None, slot_uniforms: chex.Array | None = None
+) -> tuple[TrainState, chex.Array]:
     """One gradient update on the batch at replay ``slots`` (batch_size,), each an
     ``n_step``-step transition when ``n_step > 1``, then the (periodic, maybe soft) target
     update. Without ``slots``, a uniform batch is drawn with a key split from ``state.key``.
     """
     hp = state.hparams
+    if config.prioritized:
+        return _learn_prioritized(config, state, slot_uniforms)
     if slots is None:
         new_key, key = jax.random.split(state.key)
         state = state.replace(key=new_key)
         slots = sample_slots(key, state.buffer.size, (config.batch_size,))
-    if config.n_step > 1:
-        batch: Transition | NStepBatch = n_step_gather(state.buffer, slots, config.n_step, hp.discount)
-    else:
-        batch = replay_gather(state.buffer, slots)
+    batch = gather(config, state.buffer, slots, hp)
     value, grads = jax.value_and_grad(functools.partial(loss, config))(state.params, state.target_params, batch, hp)
+    return apply_update(config, state, grads), value
+
+
+def gather(config: Config, buffer: Replay, slots: chex.Array, hp: HyperParams) -> Transition | NStepBatch:
+    """The batch at replay ``slots`` (B,): one-step transitions, or ``n_step``-step ones."""
+    if config.n_step > 1:
+        return n_step_gather(buffer, slots, config.n_step, hp.discount)
+    return replay_gather(buffer, slots)
+
+
+def _learn_prioritized(config: Config, state: TrainState, u: chex.Array | None) -> tuple[TrainState, chex.Array]:
+    """``learn`` with prioritized replay: the batch drawn by priority from the uniforms ``u``
+    (B,) (drawn from ``state.key`` when None), the loss weighted by the importance weights
+    (their exponent annealed from ``priority_beta`` to 1 over the run's updates), the sampled
+    slots' priorities set from their TD errors."""
+    hp, buffer = state.hparams, state.buffer
+    if u is None:
+        new_key, key = jax.random.split(state.key)
+        state = state.replace(key=new_key)
+        u = jax.random.uniform(key, (config.batch_size,))
+    slots = prioritized_slots(buffer, u)
+    beta = optax.linear_schedule(config.priority_beta, 1.0, total_updates(config))(state.learn_steps)
+    weights = importance_weights(buffer, slots, beta)
+    batch = gather(config, buffer, slots, hp)
+
+    def weighted(params):
+        td = td_errors(config, params, state.target_params, batch, hp)
+        return td_loss(td, config.loss, weights), td
+
+    (value, td), grads = jax.value_and_grad(weighted, has_aux=True)(state.params)
+    state = state.replace(buffer=update_priorities(buffer, slots, td, config.priority_alpha))
+    return apply_update(config, state, grads), value
+
+
+def apply_update(config: Config, state: TrainState, grads) -> TrainState:
+    """The optimizer's step on ``grads`` (the learning rate traced, maybe decayed), then the
+    (periodic, maybe soft) target update."""
+    hp = state.hparams
     direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
     lr = hp.lr if config.lr_decay_to == 1.0 else hp.lr * lr_scale(config, state.learn_steps)
     params = optax.apply_updates(state.params, jax.tree.map(lambda d: -lr * d, direction))
@@ -219,21 +276,24 @@ def learn(config: Config, state: TrainState, slots: chex.Array | None = None) ->
     due = learn_steps % hp.target_period == 0
     blended = optax.incremental_update(params, state.target_params, hp.tau)
     target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
-    state = state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
-    return state, value
+    return state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
 
 
 def lr_scale(config: Config, learn_steps: chex.Array) -> chex.Array:
     """The learning rate's factor at update ``learn_steps`` (0-based): a cosine from 1 to
     ``config.lr_decay_to`` over the run's updates (``optax.cosine_decay_schedule``), () float32."""
-    updates = (config.total_steps - config.learning_starts) // config.train_freq
-    return optax.cosine_decay_schedule(1.0, decay_steps=updates, alpha=config.lr_decay_to)(learn_steps)
+    return optax.cosine_decay_schedule(1.0, decay_steps=total_updates(config), alpha=config.lr_decay_to)(learn_steps)
+
+
+def total_updates(config: Config) -> int:
+    """Gradient updates of a full run."""
+    return (config.total_steps - config.learning_starts) // config.train_freq
 
 
 def update_cycle(config: Config, state: TrainState, noise: CycleNoise):
     """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``."""
     state, steps = jax.lax.scan(functools.partial(act, config), state, noise.act)
-    state, value = learn(config, state, noise.slots)
+    state, value = learn(config, state, noise.slots, noise.slot_uniforms)
     return state, (steps, value)
 
 
@@ -248,7 +308,10 @@ def row_noise(config: Config, key: chex.PRNGKey, buffer: Replay) -> CycleNoise:
     bits = jax.random.bits(key, (n_act + n_cycles * config.batch_size,))  # flat: compiles fastest
     uniforms = unit_uniform(bits[:n_act]).reshape(n_cycles, config.train_freq, noise_per_step(config))
     size = jnp.minimum(buffer.size + config.train_freq * jnp.arange(1, n_cycles + 1), buffer.capacity)
-    slots = uniform_index(bits[n_act:].reshape(n_cycles, config.batch_size), size[:, None])
+    slot_bits = bits[n_act:].reshape(n_cycles, config.batch_size)
+    if config.prioritized:  # the priorities change within the row: slots are drawn at each update
+        return CycleNoise(act=uniforms, slots=None, slot_uniforms=unit_uniform(slot_bits))
+    slots = uniform_index(slot_bits, size[:, None])
     return CycleNoise(act=uniforms, slots=slots)
 
 
@@ -337,7 +400,9 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         params=params,
         target_params=params,
         opt_state=p.tx.init(params),
-        buffer=replay_init(config.buffer_size, p.obs_shape, episode_ends=config.n_step > 1),
+        buffer=replay_init(
+            config.buffer_size, p.obs_shape, episode_ends=config.n_step > 1, prioritized=config.prioritized
+        ),
         env_state=env_state,
         obs=obs,
         key=key_run,
@@ -372,7 +437,11 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
     )
     state = state.replace(
         **{f: batched_like(getattr(state, f), like) for f in per_seed},
-        buffer=Replay(data=batched_like(state.buffer.data, like), ptr=state.buffer.ptr, size=state.buffer.size),
+        buffer=state.buffer.replace(
+            data=batched_like(state.buffer.data, like),
+            priority=batched_like(state.buffer.priority, like),
+            max_priority=batched_like(state.buffer.max_priority, like),
+        ),
         opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
     key, key_act = jax.random.split(state.key)

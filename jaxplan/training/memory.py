@@ -46,8 +46,8 @@ def bytes_per_seed(config: Config) -> dict[str, int]:
     from jaxplan.training.loop import parts
 
     obs = math.prod(parts(config).obs_shape)
-    # obs, next_obs (float32), action, reward, terminated, and done for n-step returns
-    transition = 2 * obs * F32 + 4 + 4 + 1 + int(config.n_step > 1)
+    # obs, next_obs (float32), action, reward, terminated; done for n-step returns, a priority
+    transition = 2 * obs * F32 + 4 + 4 + 1 + int(config.n_step > 1) + F32 * int(config.prioritized)
     params = param_count(config) * F32 * (1 + PARAM_COPIES[config.optimizer] + int(config.keep_best))
     widths = sum(config.hidden) + obs
     batch = config.batch_size * (transition + 2 * widths * F32)  # the gathered batch, activations

@@ -77,7 +77,10 @@ class CycleNoise(NamedTuple):
     """
 
     act: chex.Array  # (train_freq, 2 + NUM_ACTIONS) float32 uniforms, one row per env step
-    slots: chex.Array  # (batch_size,) int32 replay slots of the cycle's update
+    slots: chex.Array | None  # (batch_size,) int32 replay slots of the cycle's update (uniform replay)
+    # (batch_size,) float32 uniforms in [0, 1) that prioritized replay turns into slots at the
+    # update (the priorities change within a row); None with uniform replay
+    slot_uniforms: chex.Array | None = None
 
 
 class Scores(NamedTuple):
