@@ -58,3 +58,4 @@ plugins:
             show_signature_annotations: true
             separate_signature: true
             filters: ["!^_"]
+            show_attribute_values: false
