@@ -108,6 +108,25 @@ def test_more_one_line_errors_in_process(argv, field, capsys):
     assert captured.out == ""
 
 
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--seeds", "0"], "argument --seeds: 0; rule: a positive integer (see"),
+        (["train", "--seeds", "many"], "argument --seeds: 'many' is not an integer (see"),
+        (["train", "--seed", "1.5"], "argument --seed: '1.5' is not an integer (see"),
+    ],
+)
+def test_flag_values_say_the_value_and_the_rule(argv, message, capsys):
+    """The CLI's argparse types are the experiments' (``jaxplan.experiments.args``), old names kept."""
+    from jaxplan.cli import common
+    from jaxplan.experiments import args, runner
+
+    assert common.positive_int is args.positive_int is runner.positive_int and common.integer is args.integer
+    assert args.int_at_least(2)("1_000") == 1000 and args.probability("0.25") == 0.25
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
 def test_multiple_config_problems_stay_on_one_line(capsys):
     code = cli.main(["train", "--set", "lr=-1", "batch_size=0"])
     err = capsys.readouterr().err

@@ -5,6 +5,7 @@ progress lines, and a logger of one's own."""
 import csv
 import io
 import math
+import re
 import struct
 from pathlib import Path
 
@@ -13,7 +14,15 @@ import pytest
 from helpers import TINY_PAPER, assert_same_result
 
 import jaxplan
-from jaxplan.training.loggers import SCALARS, SPS_TAG, CSVLogger, ProgressLogger, TensorBoardLogger
+from jaxplan.training.loggers import (
+    SCALARS,
+    SPS_TAG,
+    CSVLogger,
+    ProgressDisplay,
+    ProgressLogger,
+    TensorBoardLogger,
+    folder_loggers,
+)
 
 pytestmark = pytest.mark.xdist_group("checkpoint")  # TINY_PAPER's chunked programs, as test_checkpoint
 
@@ -95,12 +104,44 @@ def test_metrics_csv_holds_every_row_of_every_seed(logged):
 def test_progress_lines_and_custom_loggers_see_every_chunk(logged):
     _, _, _, text, seen = logged
     lines = text.strip().splitlines()
-    assert [line.split()[2] for line in lines] == ["2/6", "4/6", "6/6"]
-    assert all("env steps/s" in line and "ETA" in line for line in lines)
+    assert [line.split(",")[0] for line in lines] == ["tiny: row 2/6", "tiny: row 4/6", "tiny: row 6/6"]
+    assert all(re.search(r"env steps/s \| \d+:\d\d ETA (\d+:\d\d|\?) \| loss ", line) for line in lines), lines
+    assert lines[-1].split(" | ")[1].endswith("ETA 0:00")  # the one duration format, clock's
     assert [c.rows_done for c in seen] == [2, 4, 6] and [c.row_start for c in seen] == [0, 2, 4]
     assert seen[-1].history.loss.shape == (SEEDS, 6) and seen[0].metrics.loss.shape == (SEEDS, 2)
     one = seen[0].select(slice(1, 2))
     assert one.seeds == 1 and np.array_equal(one.metrics.loss[0], seen[0].metrics.loss[1])
+
+
+def test_folder_loggers_write_event_files_and_the_csv_of_their_lanes(logged, tmp_path):
+    """``folder_loggers(folder, lanes)``: what every command builds for ``--logdir``, one cell's seeds."""
+    _, _, _, _, seen = logged
+    loggers = folder_loggers(tmp_path / "cell", lanes=slice(1, 2))
+    for chunk in seen:
+        for logger in loggers:
+            logger(chunk)
+    for logger in loggers:
+        logger.close()
+    assert sorted(p.name for p in (tmp_path / "cell").iterdir()) == ["mean", "metrics.csv", "seed_000"]
+    with open(tmp_path / "cell" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    loss = seen[-1].history.loss[1]
+    assert [r["seed"] for r in rows] == ["0"] * TINY_PAPER.num_rows
+    assert [float(r["loss"]) for r in rows] == [float(x) for x in loss]
+
+
+def test_progress_display_prints_named_lines_in_one_duration_format():
+    stream = io.StringIO()
+    display = ProgressDisplay("compare", stream, tty=False)
+    display.say("3 programs", stamp=True)
+    display.say("note")
+    display.show("not final: only redrawn on a terminal")
+    display.show(display.join("row 2/6", "", "loss 1"), final=True)
+    want = ["compare: 0:00 | 3 programs", "compare: note", "compare: row 2/6 | loss 1"]
+    assert stream.getvalue().splitlines() == want
+    quiet = ProgressDisplay("x", stream, enabled=False)
+    quiet.say("nothing")
+    assert "nothing" not in stream.getvalue()
 
 
 def test_loggers_do_not_change_the_result(logged):

@@ -25,6 +25,7 @@ import sys
 from jaxplan.cli.common import PROG, CLIError, build_config, integer, positive_int
 from jaxplan.cli.show import add_scene_args, cmd_presets, cmd_render, cmd_view
 from jaxplan.cli.train import EVALUATION_COLUMNS, cmd_evaluate, cmd_train, train_summary
+from jaxplan.experiments.args import Parser
 
 __all__ = [
     "EVALUATION_COLUMNS",
@@ -43,8 +44,8 @@ __all__ = [
 ]
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse whose errors are one line (raised, then printed by ``main``)."""
+class _Parser(Parser):
+    """The experiments' one-line-error ``Parser``, its error raised (then printed by ``main``)."""
 
     def error(self, message):
         raise CLIError(f"{message} (see '{self.prog} --help')")

@@ -1,11 +1,11 @@
 """What every ``jaxplan`` command shares: the program name, the one-line user error, the config
-built from the command's flags, and argparse's value types."""
+built from the command's flags; argparse's value types come from ``jaxplan.experiments.args``
+(``positive_int``, ``integer``, still importable from here)."""
 
 from __future__ import annotations
 
-import argparse
-
 from jaxplan.errors import UsageError, one_line
+from jaxplan.experiments.args import integer, positive_int  # noqa: F401 (re-exported)
 
 PROG = "jaxplan"
 
@@ -26,25 +26,6 @@ def build_config(algorithm=None, preset_name=None, map_name=None, config_file=No
         return build(algorithm, preset_name, map_name, config_file, sets)
     except (ValueError, TypeError) as e:
         raise CLIError(str(e)) from None
-
-
-def positive_int(text: str) -> int:
-    """argparse type: a positive integer."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}; rule: a positive integer")
-    return value
-
-
-def integer(text: str) -> int:
-    """argparse type: an integer."""
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
 
 
 def map_label(config) -> str:

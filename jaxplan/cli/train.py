@@ -57,7 +57,7 @@ def cmd_train(args) -> int:
 
     from jaxplan.training import checkpoint, runtime
     from jaxplan.training.driver import check_fits, train
-    from jaxplan.training.loggers import CSVLogger, ProgressLogger, TensorBoardLogger
+    from jaxplan.training.loggers import ProgressLogger, folder_loggers
     from jaxplan.training.outcome import NEVER, SolvedStop, diverged_rows
 
     try:  # before JAX starts: one XLA CPU device per core shards the seeds; compiles are kept on disk
@@ -83,7 +83,7 @@ def cmd_train(args) -> int:
         )
     loggers = [] if args.quiet else [ProgressLogger("  train")]
     if args.logdir:
-        loggers += [TensorBoardLogger(args.logdir), CSVLogger(Path(args.logdir) / "metrics.csv")]
+        loggers += folder_loggers(args.logdir)
     stop = SolvedStop(args.stop_when_solved, args.stop_every_cell) if args.stop_when_solved else None
     t0 = time.perf_counter()
     try:

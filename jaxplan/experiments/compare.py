@@ -43,6 +43,7 @@ import numpy as np
 from jaxplan import planning
 from jaxplan.env import get_map, make_params, read_map_spec
 from jaxplan.errors import UsageError
+from jaxplan.experiments.args import Parser, add_jax_flags, int_at_least
 from jaxplan.experiments.compare_plan import (  # noqa: F401 (re-exported: the plan's names)
     COMPILE_COST_S,
     DEFAULT_SEEDS,
@@ -64,13 +65,7 @@ from jaxplan.experiments.compare_plan import (  # noqa: F401 (re-exported: the p
     stop_rule,
     unit_programs,
 )
-from jaxplan.experiments.runner import (
-    Parser,
-    add_jax_flags,
-    int_at_least,
-    provenance,
-    run_main,
-)
+from jaxplan.experiments.runner import provenance, run_main
 from jaxplan.report.compare import (
     ALGORITHMS,
     BASELINE,
@@ -88,7 +83,7 @@ from jaxplan.report.compare import (
 from jaxplan.report.format import seconds
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
-from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
+from jaxplan.training.loggers import ProgressDisplay, folder_loggers
 from jaxplan.training.outcome import divergence_report
 from jaxplan.training.runtime import setup_jax
 from jaxplan.training.xla import compile_events
@@ -172,11 +167,9 @@ def steps_run(host: dict) -> int:
 
 
 def run_loggers(logdir: str | None, *names: str) -> list:
-    """TensorBoard event files and ``metrics.csv`` under ``logdir/names...`` (none without ``logdir``)."""
-    if logdir is None:
-        return []
-    folder = Path(logdir).joinpath(*names)
-    return [TensorBoardLogger(folder), CSVLogger(folder / "metrics.csv")]
+    """``folder_loggers`` of ``logdir/names...``: TensorBoard event files and ``metrics.csv``
+    (none without ``logdir``)."""
+    return [] if logdir is None else folder_loggers(Path(logdir).joinpath(*names))
 
 
 def run_all(
@@ -319,8 +312,10 @@ def _main(args, argv) -> int:
     devices = setup_jax(args.workers, args.cache_dir, not args.no_cache)
     units = make_units(configs)
 
+    display = ProgressDisplay("compare")  # progress lines on stderr: "compare: m:ss | ..."
+
     def log(msg: str) -> None:
-        print(f"[{seconds(time.perf_counter() - t0, width=6)}] {msg}", flush=True)
+        display.say(msg, stamp=True)
 
     for note in notes:
         log(f"note: {note}")

@@ -66,7 +66,7 @@ from jaxplan.report.format import clock, seconds
 from jaxplan.training import evaluation, loop
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
-from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
+from jaxplan.training.loggers import folder_loggers
 from jaxplan.training.runtime import setup_jax
 
 # =========================================================================== cells
@@ -152,8 +152,7 @@ def _loggers(settings: Settings, progress: Progress, cell: Cell) -> list:
     """The progress bar inside the run, and TensorBoard + CSV under ``--logdir`` when given."""
     out = [progress.logger()]
     if settings.logdir:
-        folder = Path(settings.logdir) / f"{cell.kind}-{cell.size}-{cell.algorithm}"
-        out += [TensorBoardLogger(folder), CSVLogger(folder / "metrics.csv")]
+        out += folder_loggers(Path(settings.logdir) / f"{cell.kind}-{cell.size}-{cell.algorithm}")
     return out
 
 

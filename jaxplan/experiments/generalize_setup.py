@@ -14,7 +14,7 @@ from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLANNING_NETWORKS
 from jaxplan.config_io import coerce
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.runner import Parser, add_jax_flags, int_at_least, names, probability
+from jaxplan.experiments.args import Parser, add_jax_flags, int_at_least, names, probability
 from jaxplan.presets import preset
 
 PROG = "generalize.py"

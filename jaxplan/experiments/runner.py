@@ -1,5 +1,6 @@
-"""What every experiment shares: command-line helpers, JAX set-up, provenance, resumable cell
-files, progress with ETA (between cells and inside the runs) and compile accounting.
+"""What every experiment shares: command-line helpers (from ``experiments.args``), the exit
+codes, provenance, resumable cell files and progress with ETA (between cells and inside the runs,
+on the one ``training.loggers.ProgressDisplay``).
 
 An experiment (``compare``, ``sweep``, ``generalize``, ``bench``) keeps only its settings, its
 cells and the assembly of its results; it trains through ``jaxplan.training.driver.train`` and
@@ -8,13 +9,10 @@ writes through ``jaxplan.training.files``.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import math
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -24,82 +22,24 @@ from pathlib import Path
 from typing import Any
 
 from jaxplan.errors import UsageError, one_line
-from jaxplan.report.format import clock
+from jaxplan.experiments.args import (  # noqa: F401 (re-exported: the experiments' parser helpers)
+    Parser,
+    add_device_flags,
+    add_jax_flags,
+    int_at_least,
+    integer,
+    names,
+    positive_int,
+    probability,
+)
 from jaxplan.training.files import atomic_write
-from jaxplan.training.loggers import Chunk
-from jaxplan.training.runtime import default_device_count
+from jaxplan.training.loggers import Chunk, ProgressDisplay, chunk_note, eta, times
 
 EXTRA_VERSIONS = ("chex", "matplotlib", "tensorboardX")  # beyond checkpoint.versions(): what drew the results
 
 # --------------------------------------------------------------------------- command line
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse whose errors are one line and exit status 2."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
-
-
-def int_at_least(lo: int) -> Callable[[str], int]:
-    """An argparse type: an integer (``_`` allowed) of at least ``lo``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text.replace("_", ""))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < lo:
-            raise argparse.ArgumentTypeError(f"{value} is below the minimum {lo}")
-        return value
-
-    parse.__name__ = f"integer >= {lo}"
-    return parse
-
-
-def probability(text: str) -> float:
-    """An argparse type: a number in [0, 1)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"{value} is not a probability in [0, 1)")
-    return value
-
-
-def names(values, flag: str, allowed=None, aliases=None) -> tuple[str, ...]:
-    """A list of names from a flag (``a,b`` or ``a b``) or a spec file (a list or a string), with
-    ``aliases`` resolved; a ``UsageError`` for an empty list, a name twice or one not ``allowed``."""
-    values = [values] if isinstance(values, str) else values
-    if not isinstance(values, (list, tuple)) or not all(isinstance(v, str) for v in values):
-        raise UsageError(f"{flag}: {values!r}; rule: a list of names")
-    out = [(aliases or {}).get(p.strip(), p.strip()) for v in values for p in v.split(",") if p.strip()]
-    if not out:
-        raise UsageError(f"{flag}: empty; rule: at least one name")
-    for name in out:
-        if allowed is not None and name not in allowed:
-            raise UsageError(f"{flag}: {name!r} is unknown; rule: a comma list among {', '.join(allowed)}")
-        if out.count(name) > 1:
-            raise UsageError(f"{flag}: {name!r} is listed twice")
-    return tuple(out)
-
-
-def add_device_flags(p: argparse.ArgumentParser, workers: int | None = None) -> None:
-    """``--workers`` (default ``runtime.default_device_count()``: one CPU device per core),
-    ``--cache-dir`` and ``--no-cache`` (the persistent compilation cache is on by default)."""
-    workers = default_device_count() if workers is None else workers
-    p.add_argument(
-        "--workers", type=int_at_least(1), default=workers, help=f"CPU devices to use (default {workers}: one per core)"
-    )
-    p.add_argument("--cache-dir", default=None, help="JAX persistent compilation cache (default ~/.cache/jaxplan/xla)")
-    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (a cold run)")
-
-
-def add_jax_flags(p: argparse.ArgumentParser, workers: int | None = None) -> None:
-    """``add_device_flags`` and ``--logdir``, shared by the experiments."""
-    add_device_flags(p, workers)
-    p.add_argument("--logdir", default=None, help="also write TensorBoard event files and metrics.csv per run here")
+# The parser helpers live in ``experiments.args`` (light enough for ``jaxplan --help``); every
+# experiment still imports them from here.
 
 
 def run_main(prog: str, parse: Callable[[], Any], run: Callable[[Any], int], interrupted: str = "") -> int:
@@ -193,26 +133,24 @@ class CellStore:
         text = json.dumps(doc, indent=self.indent, separators=separators, default=lambda v: list(v))
         atomic_write(self.folder / name, text)
 
-    def stale(self, names: set[str]) -> int:
+    def stale(self, wanted: set[str]) -> int:
         """Cell files in the folder that belong to other settings."""
-        return sum(1 for p in self.folder.glob("*.json") if p.name not in names) if self.folder.is_dir() else 0
+        return sum(1 for p in self.folder.glob("*.json") if p.name not in wanted) if self.folder.is_dir() else 0
 
 
 # --------------------------------------------------------------------------- progress
 
 
-class Progress:
+class Progress(ProgressDisplay):
     """Progress over an experiment's cells, weighted by each cell's estimated cost, and inside
-    the run of the current cell (``logger()`` is a driver logger: rows done, env steps/s).
+    the run of the current cell (``logger()`` is a driver logger: rows done, env steps/s): the
+    one ``ProgressDisplay`` (``say``, ``close`` and the stream are its).
 
     On a terminal one line is redrawn; otherwise one line per finished cell and per chunk.
     """
 
     def __init__(self, name: str, costs: list[float], stream=None, enabled: bool = True, tty: bool | None = None):
-        self.name = name
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)()) if tty is None else tty
+        super().__init__(name, stream, enabled, tty)
         self.total = sum(costs) or 1.0
         self.cells = len(costs)
         self.done = 0
@@ -221,38 +159,24 @@ class Progress:
         self.fraction = 0.0  # of the cell in flight
         self.count = 1  # cells in flight
         self.note = ""
-        self.t0 = time.perf_counter()
+
+    def _done(self) -> float:
+        """Cost done so far, the cell in flight's fraction included."""
+        return self.done_cost + (self.current[1] * self.fraction if self.current else 0.0)
 
     def eta(self) -> float:
         """Seconds left, from the cost done so far."""
-        done = self.done_cost + (self.current[1] * self.fraction if self.current else 0.0)
-        elapsed = time.perf_counter() - self.t0
-        return elapsed / done * (self.total - done) if done > 0 else math.inf
+        return eta(self.elapsed(), self._done(), self.total)
 
     def line(self) -> str:
-        """``name: [####....] k/n cells | elapsed ETA | note | label`` (the note first: it is what moves)."""
-        done = self.done_cost + (self.current[1] * self.fraction if self.current else 0.0)
-        filled = int(round(24 * done / self.total))
-        head = f"{self.name}: [{'#' * filled}{'.' * (24 - filled)}] {self.done}/{self.cells} cells"
-        head += f" | {clock(time.perf_counter() - self.t0)} ETA {clock(self.eta())}"
+        """``name: [####....] k/n cells | elapsed ETA left | note | label`` (the note first: it is what moves)."""
+        filled = int(round(24 * self._done() / self.total))
+        bar = f"[{'#' * filled}{'.' * (24 - filled)}] {self.done}/{self.cells} cells"
         label = self.current[0] if self.current else ""
-        return head + "".join(f" | {part}" for part in (self.note, label) if part)
+        return self.join(bar, times(self.elapsed(), self.eta()), self.note, label)
 
     def _show(self, final: bool = False) -> None:
-        if not self.enabled:
-            return
-        if self.tty:
-            width = shutil.get_terminal_size((100, 20)).columns
-            self.stream.write("\r" + self.line()[: width - 1].ljust(width - 1))
-        elif final:
-            self.stream.write(self.line() + "\n")
-        self.stream.flush()
-
-    def say(self, text: str) -> None:
-        """A message line of its own."""
-        if self.enabled:
-            self.stream.write(("\n" if self.tty else "") + f"{self.name}: {text}\n")
-            self.stream.flush()
+        self.show(self.line(), final)
 
     def start(self, label: str, cost: float = 1.0, note: str = "", cells: int = 1) -> None:
         """A unit of work starts: ``cells`` cells of ``cost`` in all (``note``: e.g. "compiling")."""
@@ -264,7 +188,7 @@ class Progress:
 
         def log(chunk: Chunk) -> None:
             self.fraction = chunk.rows_done / max(chunk.num_rows, 1)
-            self.note = f"row {chunk.rows_done}/{chunk.num_rows}, {chunk.steps_per_s:,.0f} env steps/s"
+            self.note = chunk_note(chunk)
             self._show(final=True)
 
         return log
@@ -277,9 +201,3 @@ class Progress:
         self.fraction, self.note = 0.0, note
         self._show(final=True)
         self.current = None
-
-    def close(self) -> None:
-        """End the redrawn line."""
-        if self.enabled and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()

@@ -44,14 +44,14 @@ from jaxplan.experiments.runner import CellStore, Progress, identity_hash, prove
 from jaxplan.experiments.sweep_spec import MapSpec, SweepError, SweepSpec, parse_args, parse_map
 from jaxplan.presets import PRESETS, fit_total_steps, preset
 from jaxplan.report import sweep as tables
-from jaxplan.report.format import first_optimal_steps, label_value
+from jaxplan.report.format import clock, first_optimal_steps, label_value, seconds
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train
 from jaxplan.training.evaluation import evaluate
 from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
 from jaxplan.training.lanes import seed_keys
-from jaxplan.training.loggers import CSVLogger, TensorBoardLogger
+from jaxplan.training.loggers import folder_loggers
 from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
 from jaxplan.training.runtime import setup_jax
 from jaxplan.training.state import Metrics
@@ -228,29 +228,14 @@ def _f32(x) -> float:
 
 
 def _cell_loggers(cells: list[Cell], logdir: str | None) -> list:
-    """TensorBoard and CSV loggers per cell, each fed its own lanes of the call."""
+    """``folder_loggers`` per cell (a folder named by its label), each fed its own lanes of the call."""
     if logdir is None:
         return []
     out = []
     for j, cell in enumerate(cells):
         folder = Path(logdir) / re.sub(r"[^A-Za-z0-9._=-]+", "_", cell.label)
-        lanes = slice(j * cell.seeds, (j + 1) * cell.seeds)
-        for logger in (TensorBoardLogger(folder), CSVLogger(folder / "metrics.csv")):
-            out.append(_Lanes(logger, lanes))
+        out += folder_loggers(folder, lanes=slice(j * cell.seeds, (j + 1) * cell.seeds))
     return out
-
-
-class _Lanes:
-    """A logger that sees only ``lanes`` of every chunk."""
-
-    def __init__(self, logger, lanes: slice):
-        self.logger, self.lanes = logger, lanes
-
-    def __call__(self, chunk) -> None:
-        self.logger(chunk.select(self.lanes))
-
-    def close(self) -> None:
-        getattr(self.logger, "close", lambda: None)()
 
 
 def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: dict, progress: Progress) -> list[dict]:
@@ -443,10 +428,8 @@ def run(spec: SweepSpec, stream=None) -> SweepReport:
                         if data["divergence"]:
                             progress.say(f"{cell.label}: {data['divergence']}")
                         _cell_written(cell)
-                    timing = data["timing"]
-                    progress.finish(
-                        f"{', '.join(notes)} ({timing['call_wall_s']:.1f}s + compile {timing['compile_s']:.1f}s)"
-                    )
+                    call_s, compile_s = data["timing"]["call_wall_s"], data["timing"]["compile_s"]
+                    progress.finish(f"{', '.join(notes)} ({seconds(call_s)} + compile {seconds(compile_s)})")
         finally:
             progress.close()
     outputs = []
@@ -458,7 +441,7 @@ def run(spec: SweepSpec, stream=None) -> SweepReport:
     tail = f"; {remaining} cell(s) remain: rerun to continue" if remaining else ""
     say(
         f"sweep: {len(trained)} trained, {skipped} already complete, {len(cells) - remaining}/{len(cells)} done"
-        f" in {wall:.1f}s{tail}; results in {out}"
+        f" in {clock(wall)}{tail}; results in {out}"
     )
     return SweepReport(len(cells), trained, skipped, remaining, stale, n_compiles, outputs, wall)
 

@@ -18,7 +18,7 @@ from jaxplan.env import suite
 from jaxplan.env.maps import PRESETS as MAP_PRESETS
 from jaxplan.env.maps import check_map
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.runner import add_device_flags, names
+from jaxplan.experiments.args import add_device_flags, names
 
 DEFAULT_ALGORITHMS = ALGORITHMS
 DEFAULT_MAPS = ("paper-5x5", "tutorial-4x4", "maze-10x10", "rooms-16x16", "seeded-8x8")

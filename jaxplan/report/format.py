@@ -201,5 +201,9 @@ def bootstrap(
 def first_optimal_steps(greedy_optimal, env_steps) -> np.ndarray:
     """(seeds,) float64: per seed, the env steps at the first metrics row whose greedy walk was
     optimal (``greedy_optimal`` (seeds, T) bool, ``env_steps`` (seeds, T) or (T,)); ``+inf`` if
-    never. Stored formats that need ``None`` (sweep cells) or ``-1`` convert at their edge."""
+    never. Stored formats that need ``None`` (sweep cells) or ``-1`` convert at their edge.
+
+    Two "first" conventions, on purpose: env *steps* are a float with ``+inf`` for never (here);
+    a row *index* is an int with ``training.outcome.NEVER`` (-1) for never (``outcome.solved_rows``,
+    ``outcome.diverged_rows``)."""
     return stats.first_true_steps(greedy_optimal, env_steps)

@@ -4,7 +4,9 @@ A logger is any callable ``logger(chunk: Chunk)``, with an optional ``close()``;
 calls it on the host after every chunk (never from inside the compiled program). Three come
 with jaxplan: ``CSVLogger`` (every metrics row of every seed), ``TensorBoardLogger`` (event
 files, CleanRL-style tags) and ``ProgressLogger`` (rows done, env steps/s and ETA on a
-stream). Another backend is a few lines::
+stream); ``folder_loggers(folder)`` is the one way to build the TensorBoard + CSV pair of a log
+folder. ``ProgressDisplay`` is the one progress display (the run's, and an experiment's over
+its cells), ``clock`` its one duration format. Another backend is a few lines::
 
     def wandb_logger(chunk):
         for name, value in aggregate_scalars(chunk).items():
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import io
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -179,7 +182,7 @@ class TensorBoardLogger:
 
 
 def clock(seconds: float) -> str:
-    """``m:ss`` or ``h:mm:ss`` ("?" when not finite)."""
+    """``m:ss`` or ``h:mm:ss`` ("?" when not finite): the one duration format of progress lines."""
     if not math.isfinite(seconds):
         return "?"
     m, s = divmod(int(round(seconds)), 60)
@@ -187,24 +190,120 @@ def clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+# --------------------------------------------------------------------------- the one logger factory
+
+METRICS_CSV = "metrics.csv"  # the CSV file ``folder_loggers`` writes beside the event files
+
+
+class LaneLogger:
+    """A logger that sees only ``lanes`` (a slice of the seed axis) of every chunk: one cell of
+    a batched call, e.g. ``LaneLogger(CSVLogger(path), slice(8, 16))``."""
+
+    def __init__(self, logger: Logger, lanes: slice):
+        self.logger, self.lanes = logger, lanes
+
+    def __call__(self, chunk: Chunk) -> None:
+        self.logger(chunk.select(self.lanes))
+
+    def close(self) -> None:
+        getattr(self.logger, "close", lambda: None)()
+
+
+def folder_loggers(folder: str | Path, lanes: slice | None = None, per_seed: int | None = 16) -> list[Logger]:
+    """The loggers of one run's log folder: TensorBoard event files under ``folder``
+    (``TensorBoardLogger(folder, per_seed)``) and ``folder/metrics.csv`` (``CSVLogger``). With
+    ``lanes``, both see only those seeds of every chunk (``LaneLogger``). Returns the list."""
+    folder = Path(folder)
+    loggers: list[Logger] = [TensorBoardLogger(folder, per_seed), CSVLogger(folder / METRICS_CSV)]
+    return loggers if lanes is None else [LaneLogger(x, lanes) for x in loggers]
+
+
+# --------------------------------------------------------------------------- the one progress display
+
+
+def eta(elapsed: float, done: float, total: float) -> float:
+    """Seconds left if the rest (``total - done``, in any unit of work) goes at the pace so far
+    (``done`` in ``elapsed`` seconds); ``inf`` while nothing is done (``clock`` prints "?")."""
+    return elapsed / done * (total - done) if done > 0 else math.inf
+
+
+def times(elapsed: float, left: float) -> str:
+    """``"m:ss ETA m:ss"``: the time so far and the time left, both by ``clock``."""
+    return f"{clock(elapsed)} ETA {clock(left)}"
+
+
+def chunk_note(chunk: Chunk) -> str:
+    """``"row R/N, X env steps/s"``: where a chunk leaves its run and how fast the chunk ran."""
+    return f"row {chunk.rows_done}/{chunk.num_rows}, {chunk.steps_per_s:,.0f} env steps/s"
+
+
+class ProgressDisplay:
+    """The one progress display of jaxplan: lines ``NAME: part | part | ...`` on ``stream``
+    (default stderr), durations by ``clock``. On a terminal (``tty``; detected from the stream
+    when None) ``show`` redraws one line; otherwise it prints a line only when asked
+    (``final``). ``enabled=False`` prints nothing. ``ProgressLogger`` (a driver's run) and
+    ``experiments.runner.Progress`` (an experiment's cells) are its two uses."""
+
+    def __init__(self, name: str, stream=None, enabled: bool = True, tty: bool | None = None):
+        self.name = name
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)()) if tty is None else tty
+        self.t0 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        """Seconds since the display was made."""
+        return time.perf_counter() - self.t0
+
+    def join(self, *parts: str) -> str:
+        """``"NAME: a | b | ..."`` of the non-empty ``parts``."""
+        return f"{self.name}: " + " | ".join(p for p in parts if p)
+
+    def show(self, line: str, final: bool = False) -> None:
+        """Redraw ``line`` on a terminal (cut at its width); elsewhere print it if ``final``."""
+        if not self.enabled:
+            return
+        if self.tty:
+            width = shutil.get_terminal_size((100, 20)).columns
+            self.stream.write("\r" + line[: width - 1].ljust(width - 1))
+        elif final:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def say(self, text: str, stamp: bool = False) -> None:
+        """``"NAME: text"`` on a line of its own (``stamp``: ``"NAME: m:ss | text"``, the time so
+        far first); one write, so lines from several threads do not interleave."""
+        if self.enabled:
+            line = self.join(clock(self.elapsed()), text) if stamp else self.join(text)
+            self.stream.write(("\n" if self.tty else "") + line + "\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End a redrawn line."""
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
 class ProgressLogger:
-    """One line per chunk on ``stream``: rows done, env steps/s, elapsed and ETA of the run."""
+    """A driver logger: one ``ProgressDisplay`` line per chunk on ``stream``, ``"LABEL: row R/N,
+    X env steps/s | elapsed ETA left | loss L, greedy optimal O"`` (the run's own clock, its
+    compile included), and a line when the run resumed from a checkpoint."""
 
     def __init__(self, label: str = "train", stream=None):
         self.label = label
-        self.stream = sys.stderr if stream is None else stream
+        self.display = ProgressDisplay(label, stream, tty=False)
+
+    @property
+    def stream(self):
+        """Where the lines go."""
+        return self.display.stream
 
     def __call__(self, chunk: Chunk) -> None:
         if chunk.resumed_from and chunk.row_start == chunk.resumed_from:
-            print(f"{self.label}: resumed from row {chunk.resumed_from}", file=self.stream)
-        done = chunk.rows_done - chunk.resumed_from
-        left = chunk.num_rows - chunk.rows_done
-        eta = chunk.elapsed / done * left if done > 0 else math.inf
+            self.display.say(f"resumed from row {chunk.resumed_from}")
+        left = eta(chunk.elapsed, chunk.rows_done - chunk.resumed_from, chunk.num_rows - chunk.resumed_from)
         loss = _finite_mean(chunk.metrics.loss[:, -1:])[0]
         optimal = _finite_mean(np.asarray(chunk.metrics.greedy_optimal[:, -1:], np.float64))[0]
-        print(
-            f"{self.label}: row {chunk.rows_done}/{chunk.num_rows}  {chunk.steps_per_s:,.0f} env steps/s"
-            f"  loss {loss:.4g}  greedy optimal {optimal:.2f}  [{clock(chunk.elapsed)}, ETA {clock(eta)}]",
-            file=self.stream,
-            flush=True,
-        )
+        scores = f"loss {loss:.4g}, greedy optimal {optimal:.2f}"
+        self.display.show(self.display.join(chunk_note(chunk), times(chunk.elapsed, left), scores), final=True)

@@ -11,6 +11,12 @@ in progress. Nothing here is traced: the compiled loop is unchanged.
 - **Solved** (``K`` rows): the greedy walk from the start has been BFS-optimal in ``K``
   consecutive rows (on random maps: on every validation map). The row where that first holds
   is the seed's ``solved_rows`` entry.
+
+"First row" convention: ``solved_rows`` and ``diverged_rows`` give a metrics-row *index*, an
+``int`` array with ``NEVER`` (-1) for a seed where it never happened (an integer array cannot
+hold inf). The reports' ``jaxplan.report.format.first_optimal_steps`` gives *env steps* instead,
+a ``float64`` array with ``+inf`` for never (a censored time, so medians and bootstraps order it
+last). Convert at the edge: ``np.where(rows == NEVER, np.inf, env_steps[rows])``.
 """
 
 from __future__ import annotations
@@ -59,14 +65,16 @@ def streaks(flags: np.ndarray) -> np.ndarray:
 
 
 def solved_rows(metrics: Metrics, rows: int) -> np.ndarray:
-    """(seeds,) int: the first row at which the seed had been solved for ``rows`` consecutive
-    rows; ``NEVER`` if it never was."""
+    """(seeds,) int: the first row (an index) at which the seed had been solved for ``rows``
+    consecutive rows; ``NEVER`` (-1) if it never was (see the module for the +inf convention
+    of env steps)."""
     reached = streaks(solved_flags(metrics)) >= rows
     return np.where(reached.any(axis=1), reached.argmax(axis=1), NEVER)
 
 
 def diverged_rows(metrics: Metrics) -> np.ndarray:
-    """(seeds,) int: the first row whose loss or Q estimate is not finite; ``NEVER`` if none."""
+    """(seeds,) int: the first row (an index) whose loss or Q estimate is not finite; ``NEVER``
+    (-1) if none."""
     bad = np.zeros(np.shape(metrics.loss), dtype=bool)
     for name in DIVERGENCE_FIELDS:
         bad |= ~np.isfinite(np.asarray(getattr(metrics, name), dtype=np.float64))
