@@ -3,7 +3,8 @@
 ``import jaxplan`` installs a finder for the old module paths (``MOVED_MODULES``): importing one
 gives the module now at the new path and a ``DeprecationWarning`` naming it. Names that moved
 out of a package that still exists (``MOVED_NAMES``) are served by that package's
-``__getattr__`` through ``moved_name``. The old names go in 0.3.0 (see CHANGELOG.md).
+``__getattr__`` through ``moved_name``, and so are names renamed in their own module
+(``RENAMED_NAMES``). The old names go in 0.3.0 (see CHANGELOG.md).
 """
 
 from __future__ import annotations
@@ -56,6 +57,25 @@ MOVED_NAMES = {
     },
 }
 
+# module -> {old attribute: its new name in the same module}
+RENAMED_NAMES = {
+    # 0.2.0: each ``evaluate*`` says what it takes
+    "jaxplan.training": {
+        "evaluate": "evaluate_seeds",
+        "evaluate_maps": "evaluate_params_on_maps",
+        "evaluate_on_maps": "score_seeds_on_maps",
+    },
+    "jaxplan.training.loop": {
+        "evaluate": "evaluate_state",
+        "evaluate_maps": "evaluate_params_on_maps",
+    },
+    "jaxplan.training.evaluation": {
+        "evaluate": "evaluate_seeds",
+        "evaluate_on_maps": "score_seeds_on_maps",
+        "evaluate_own_maps": "score_seeds_on_own_maps",
+    },
+}
+
 
 def _warn(old: str, new: str, stacklevel: int) -> None:
     message = f"{old} moved to {new}; import it from there ({old} goes in {REMOVED_IN})"
@@ -63,12 +83,19 @@ def _warn(old: str, new: str, stacklevel: int) -> None:
 
 
 def moved_name(package: str, name: str) -> Any:
-    """``package``'s moved attribute ``name`` (with a warning); ``AttributeError`` if it never was one."""
+    """``package``'s moved or renamed attribute ``name`` (with a warning naming where it is now);
+    ``AttributeError`` if it never was one."""
     where = MOVED_NAMES.get(package, {}).get(name)
-    if where is None:
-        raise AttributeError(f"module {package!r} has no attribute {name!r}")
-    _warn(f"{package}.{name}", f"{where}.{name}", stacklevel=4)  # the caller of the package's __getattr__
-    return getattr(importlib.import_module(where), name)
+    if where is not None:
+        _warn(f"{package}.{name}", f"{where}.{name}", stacklevel=4)  # the caller of the package's __getattr__
+        return getattr(importlib.import_module(where), name)
+    new = RENAMED_NAMES.get(package, {}).get(name)
+    if new is not None:
+        old = f"{package}.{name}"
+        message = f"{old} is renamed {package}.{new}; use the new name ({old} goes in {REMOVED_IN})"
+        warnings.warn(message, DeprecationWarning, stacklevel=3)  # the caller of the package's __getattr__
+        return getattr(importlib.import_module(package), new)
+    raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
 
 class _Alias(importlib.abc.Loader):

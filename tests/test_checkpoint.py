@@ -210,7 +210,7 @@ def test_model_loads_back_and_evaluates(reference, tmp_path):
     assert_bitwise(state, reference_result.state)
     run = checkpoint.load_run(src / checkpoint.MODEL_FILE)
     assert_bitwise(run.metrics, reference_result.metrics)
-    evaluation_, q_table = evaluation.evaluate(config, state)
+    evaluation_, q_table = evaluation.evaluate_seeds(config, state)
     assert_bitwise(evaluation_, reference_result.evaluation)
     assert_bitwise(q_table, reference_result.q_table)
 

@@ -37,7 +37,7 @@ def no_tracing(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("a program was traced")
 
-    for name in ("make_train", "init", "run", "evaluate", "evaluate_maps", "q_values"):
+    for name in ("make_train", "init", "run", "evaluate_state", "evaluate_params_on_maps", "q_values"):
         monkeypatch.setattr(loop, name, refuse)
 
 
@@ -131,7 +131,7 @@ def test_a_chunked_run_through_the_store_is_bitwise_the_run_without(store, monke
     monkeypatch.setattr(exported, "_STORE", store)
     stored = jaxplan.train(TINY_PAPER, seeds=2, devices=1, chunk_rows=4)
     assert digest(stored) == digest(plain)
-    assert len(entries(store)) == 4  # init, run(4 rows), run(the last 2 rows), evaluate
+    assert len(entries(store)) == 4  # init, run(4 rows), run(the last 2 rows), evaluate_state
     assert len(executables(store)) == 4
 
     fresh_process(monkeypatch)
@@ -250,14 +250,14 @@ def test_evaluation_programs_go_through_the_store_too(store, monkeypatch, tiny_p
     one_map = jax.tree.map(lambda x: np.stack([x, x]), make_params("tutorial-4x4", 30))  # 2 maps
     params = tiny_paper_run.state.params
     monkeypatch.setattr(exported, "_STORE", None)
-    plain = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    plain = evaluation.score_seeds_on_maps(TINY_PAPER, params, one_map)
     monkeypatch.setattr(exported, "_STORE", store)
     fresh_process(monkeypatch)
-    stored = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    stored = evaluation.score_seeds_on_maps(TINY_PAPER, params, one_map)
     assert len(entries(store)) == 1
     fresh_process(monkeypatch)
     no_tracing(monkeypatch)
-    again = evaluation.evaluate_on_maps(TINY_PAPER, params, one_map)
+    again = evaluation.score_seeds_on_maps(TINY_PAPER, params, one_map)
     for k in ("success", "hazard", "length"):
         assert np.array_equal(plain[k], stored[k]) and np.array_equal(plain[k], again[k])
 

@@ -207,7 +207,7 @@ def test_rates_with_per_seed_maps():
 
 def test_chunked_evaluation_matches_the_trainer(monkeypatch):
     """``evaluate_params`` scores maps in fixed-size chunks (padding the last): same results as
-    ``loop.evaluate_maps`` on all maps at once, per seed."""
+    ``loop.evaluate_params_on_maps`` on all maps at once, per seed."""
     monkeypatch.setattr(evaluation, "EVAL_CHUNK", 64)
     settings = S.Settings(steps=6_000, rows=5, network="mlp", hidden=(16,))
     cfg = S.training_config("dqn", SHAPE, settings)
@@ -215,8 +215,8 @@ def test_chunked_evaluation_matches_the_trainer(monkeypatch):
     maps = ts.params()
     obs = jnp.zeros(loop.parts(cfg).obs_shape)
     params = jax.jit(jax.vmap(lambda k: loop.parts(cfg).network.init(k, obs)))(jax.random.split(jax.random.key(0), 2))
-    got = evaluation.evaluate_on_maps(cfg, params, maps, gallery=[3, 7])
-    want, q = jax.vmap(lambda p: loop.evaluate_maps(cfg, p, maps))(params)
+    got = evaluation.score_seeds_on_maps(cfg, params, maps, gallery=[3, 7])
+    want, q = jax.vmap(lambda p: loop.evaluate_params_on_maps(cfg, p, maps))(params)
     np.testing.assert_array_equal(got["success"], np.asarray(want.success))
     np.testing.assert_array_equal(got["hazard"], np.asarray(want.hit_hazard))
     np.testing.assert_array_equal(got["length"], np.asarray(want.length))
@@ -249,7 +249,7 @@ def test_size_generalization_scores_the_saved_parameters_on_other_sizes(tmp_path
     assert [j.on for j in jobs] == ["8x8"]  # random cells only, other sizes only
     got = G.run_cross_scores(jobs, test_sets, store, Progress("t", [], enabled=False))[jobs[0]]
     success, hazard, length = H.decode(got["evaluation"])
-    want, q = jax.vmap(lambda p: loop.evaluate_maps(cfg, p, test_sets["8x8"].params()))(params)
+    want, q = jax.vmap(lambda p: loop.evaluate_params_on_maps(cfg, p, test_sets["8x8"].params()))(params)
     np.testing.assert_array_equal(success, np.asarray(want.success))
     np.testing.assert_array_equal(hazard, np.asarray(want.hit_hazard))
     np.testing.assert_array_equal(length, np.asarray(want.length))
@@ -262,7 +262,7 @@ def test_size_generalization_scores_the_saved_parameters_on_other_sizes(tmp_path
     # the 8x8 grid's own depth (up to float rounding: vmapped over seeds there, not here)
     np.testing.assert_allclose(np.asarray(q[0, 0]), np.asarray(planned[20]), rtol=1e-5, atol=1e-6)
     assert not np.allclose(np.asarray(planned[9]), np.asarray(planned[20]))
-    monkeypatch.setattr(evaluation, "evaluate_on_maps", lambda *a, **k: pytest.fail("scored again"))
+    monkeypatch.setattr(evaluation, "score_seeds_on_maps", lambda *a, **k: pytest.fail("scored again"))
     again = G.run_cross_scores(G.cross_plan([cell], test_sets), test_sets, store, Progress("t", [], enabled=False))
     assert list(again.values())[0]["evaluation"] == got["evaluation"]
 
@@ -288,7 +288,7 @@ def test_short_training_on_random_maps_beats_a_random_policy():
     cfg = S.training_config("dqn", SHAPE, settings)
     result = train(cfg, seeds=2, seed=0, env_params=S.training_distribution(cfg))
     ts = H.make_test_set(SHAPE, 300, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
-    ev = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params())
+    ev = evaluation.score_seeds_on_maps(cfg, result.state.params, ts.params())
     agent = ev["success"].mean(axis=1)  # per seed
     walk = evaluation.random_walks(ts.params(), 8, S.max_steps_for(SHAPE))["success"].mean()
     assert agent.min() > walk + SHORT_MARGIN, (agent, walk)

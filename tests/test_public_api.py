@@ -1,5 +1,5 @@
 """The stated public API: each public package's ``__all__`` (a change here is a release note), and
-the names moved since 0.1.0 still working under their old paths with a ``DeprecationWarning``."""
+the names moved or renamed since 0.1.0 still working under their old paths with a ``DeprecationWarning``."""
 
 import importlib
 import subprocess
@@ -30,9 +30,9 @@ PUBLIC = {
     "jaxplan.training": [
         "CSVLogger", "Chunk", "CycleNoise", "Metrics", "ProgressLogger", "SolvedStop", "StepInfo",
         "TensorBoardLogger", "TrainResult", "TrainState", "act", "batch_inputs", "check_fits",
-        "diverged_rows", "evaluate", "evaluate_maps", "evaluate_on_maps", "evaluate_result", "init",
-        "learn", "make_train", "program", "programs", "q_values", "row", "row_noise", "run",
-        "seed_keys", "solved_rows", "train", "train_one",
+        "diverged_rows", "evaluate_params_on_maps", "evaluate_result", "evaluate_seeds", "evaluate_state",
+        "init", "learn", "make_train", "program", "programs", "q_values", "row", "row_noise", "run",
+        "score_seeds_on_maps", "seed_keys", "solved_rows", "train", "train_one",
     ],
     "jaxplan.agents": [
         "QNetwork", "QTable", "Replay", "Transition", "double_q_learning_td", "epsilon_greedy",
@@ -96,3 +96,32 @@ def test_a_name_moved_out_of_a_package_still_resolves_with_a_warning(package, na
     assert got is getattr(importlib.import_module(where), name)
     with pytest.raises(AttributeError):
         importlib.import_module(package).no_such_name  # noqa: B018
+
+
+@pytest.mark.parametrize("module, old", [(m, o) for m, names in moved.RENAMED_NAMES.items() for o in names])
+def test_a_renamed_name_still_resolves_to_the_new_object_with_a_warning_naming_it(module, old):
+    new = moved.RENAMED_NAMES[module][old]
+    m = importlib.import_module(module)
+    with pytest.warns(DeprecationWarning, match=f"{module}.{old} is renamed {module}.{new};") as caught:
+        got = getattr(m, old)
+    assert got is getattr(m, new), (module, old)
+    assert caught[0].filename == __file__  # the warning points at the line that used the old name
+    assert old not in getattr(m, "__all__", ())  # the new name is the one listed
+    with pytest.raises(AttributeError):
+        m.no_such_name  # noqa: B018
+
+
+def test_the_evaluate_renames_keep_the_public_evaluate_and_import_the_old_names(recwarn):
+    """``jaxplan.evaluate`` stays ``evaluate_result`` (a ``TrainResult``, no warning); an old
+    ``from ... import`` line still runs."""
+    import jaxplan
+    from jaxplan.training import evaluation, loop
+
+    assert jaxplan.evaluate is evaluation.evaluate_result
+    assert not [w for w in recwarn if w.category is DeprecationWarning]
+    from jaxplan.training import evaluate_on_maps
+    from jaxplan.training.loop import evaluate
+
+    assert evaluate is loop.evaluate_state
+    assert evaluate_on_maps is evaluation.score_seeds_on_maps
+    assert [w for w in recwarn if w.category is DeprecationWarning]

@@ -182,7 +182,7 @@ def cmd_evaluate(args) -> int:
         run = checkpoint.load_run(args.model)
         config, state = run.config, run.state
         env_params = None if args.map is None else make_params(read_map_spec(args.map), config.max_steps)
-        ev, _ = evaluation.evaluate(config, state, env_params)
+        ev, _ = evaluation.evaluate_seeds(config, state, env_params)
     except ValueError as e:
         raise CLIError(str(e)) from None
     label = map_label(config) if args.map is None else (args.map if "\n" not in args.map else "custom")

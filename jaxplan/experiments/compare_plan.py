@@ -154,12 +154,12 @@ def stop_rule(preset_name: str, algorithm: str, full_budget: bool) -> SolvedStop
 # --------------------------------------------------------------------------- compile accounting
 
 
-TRAINER_FUNCTIONS = ("train_one", "init", "run_rows", "evaluate")  # the driver's programs of a training call
+TRAINER_FUNCTIONS = ("train_one", "init", "run_rows", "evaluate_state")  # the driver's programs of a training call
 
 
 def is_trainer(fun: str) -> bool:
     """Whether a compiled function is a trainer program: the driver's whole run (``train_one``),
-    or the ``init``, ``run_rows`` and ``evaluate`` of a run that stops once solved."""
+    or the ``init``, ``run_rows`` and ``evaluate_state`` of a run that stops once solved."""
     return fun.split("(")[-1].rstrip(")") in TRAINER_FUNCTIONS
 
 

@@ -177,10 +177,10 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
     dist = training_distribution(cfg)
     result, train_s = _train(cell, settings, devices, progress, env_params=dist)
     params = loop.policy_params(result.state)  # with keep_best: each seed's best validation row
-    ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
+    ev = evaluation.score_seeds_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
     kept: dict[str, Any] = {}
     if cfg.keep_best:  # what the choice changed: the last row's policy on the same held-out maps
-        last = evaluation.evaluate_on_maps(cfg, result.state.params, ts.params())
+        last = evaluation.score_seeds_on_maps(cfg, result.state.params, ts.params())
         kept = {
             "kept": {
                 "env_steps": np.asarray(result.state.best.env_steps).tolist(),
@@ -195,7 +195,7 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
     seen: dict[str, Any] = {"maps": seen_n}
     if seen_n > 0:
         seen_maps = jax.tree.map(lambda x: x[:, :seen_n], pool)
-        seen.update(heldout.encode({**evaluation.evaluate_own_maps(cfg, params, seen_maps), "paths": []}))
+        seen.update(heldout.encode({**evaluation.score_seeds_on_own_maps(cfg, params, seen_maps), "paths": []}))
         flat = MapSet.from_params(jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), seen_maps))
         seen["bfs"] = flat.bfs.reshape(settings.seeds, seen_n).tolist()
         test_keys = set(ts.map_keys())
@@ -204,7 +204,7 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
     # the seen maps they measure memorisation, against the held-out maps the split's shift.
     fresh_maps = heldout.draw_training_maps(cfg, dist, FRESH_MAPS, seed=FRESH_SEED)
     fresh = {
-        **heldout.encode(evaluation.evaluate_on_maps(cfg, params, fresh_maps)),
+        **heldout.encode(evaluation.score_seeds_on_maps(cfg, params, fresh_maps)),
         "bfs": MapSet.from_params(fresh_maps).bfs.tolist(),
     }
     return {
@@ -262,7 +262,7 @@ def run_cross_scores(jobs: list[CrossScore], test_sets: dict[str, MapSet], store
             if job.cell.hash not in params:
                 params[job.cell.hash] = serialization.msgpack_restore(params_file(store, job.cell).read_bytes())
             ts = test_sets[job.on]
-            ev = evaluation.evaluate_on_maps(job.cell.config, params[job.cell.hash], ts.params())
+            ev = evaluation.score_seeds_on_maps(job.cell.config, params[job.cell.hash], ts.params())
             body = {"evaluation": heldout.encode(ev), "timing": {"wall_s": round(time.perf_counter() - t0, 2)}}
             store.save(job.filename, job.hash, {"schema": SCHEMA, "label": f"{job.cell.label} on {job.on}", **body})
             progress.say(f"{job.cell.label} on held-out {job.on}: success {ev['success'].mean():.3f}")
@@ -280,7 +280,7 @@ def run_paper_cell(cell: Cell, settings: Settings, test_sets: dict[str, MapSet],
     params = loop.policy_params(result.state)
     for name, ts in test_sets.items():
         if ts.shape == cfg.map_shape:
-            ev = evaluation.evaluate_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
+            ev = evaluation.score_seeds_on_maps(cfg, params, ts.params(), heldout.gallery_indices(ts.bfs))
             heldout_scores[name] = heldout.encode(ev)
     own = jax.device_get(result.evaluation)
     return {

@@ -138,7 +138,7 @@ def save_maps(folder: str | os.PathLike, maps: MapSet, title: str = "") -> tuple
 
 def load_maps(path: str | os.PathLike) -> MapSet:
     """A set saved by ``save_maps`` (``test_maps/HxW.npz``); ``.params()`` gives batched EnvParams
-    for ``jaxplan.training.evaluation.evaluate_on_maps``."""
+    for ``jaxplan.training.evaluation.score_seeds_on_maps``."""
     with np.load(path) as z:
         info = {k: z[k].item() for k in z.files if k not in ("cells", "start", "goal", "bfs")}
         maps = MapSet(z["cells"].astype(np.int8), z["start"].astype(np.int32), z["goal"].astype(np.int32), info)

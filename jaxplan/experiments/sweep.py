@@ -47,7 +47,7 @@ from jaxplan.report import sweep as tables
 from jaxplan.report.format import first_optimal_steps, label_value
 from jaxplan.report.sweep import CURVE_FIELDS, EVAL_FIELDS, FINAL_FIELDS
 from jaxplan.training.driver import train
-from jaxplan.training.evaluation import evaluate
+from jaxplan.training.evaluation import evaluate_seeds
 from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
 from jaxplan.training.lanes import seed_keys
@@ -287,7 +287,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
     last = None
     if config.keep_best:  # what keeping the best row changed: the last row's policy, evaluated the same way
         plain = config.replace(keep_best=False)
-        last = jax.device_get(evaluate(plain, result.state.replace(best=None))[0])
+        last = jax.device_get(evaluate_seeds(plain, result.state.replace(best=None))[0])
         kept_steps = np.asarray(jax.device_get(result.state.best.env_steps))
     env_cells, env_start, env_goal = jax.device_get((env_params.cells, env_params.start, env_params.goal))
     results = []

@@ -9,7 +9,7 @@ dropped), then takes one of two paths:
 - ``train_one_shot``: one compiled program for the whole run (``loop.train_one`` vmapped), when
   nothing needs to happen between rows; or
 - ``train_chunked``: ``init``, then ``run`` in chunks of ``chunk_rows`` metrics rows, then
-  ``evaluate`` (three programs, plus one for a shorter last chunk), with a checkpoint in the
+  ``evaluate_state`` (three programs, plus one for a shorter last chunk), with a checkpoint in the
   ``RunFolder`` (when there is one) and every logger after each chunk.
 
 A resumed run equals an uninterrupted one bitwise (the same programs). Chunked and one-shot
@@ -73,7 +73,9 @@ DEFAULT_CHUNKS = 8  # chunks of a checkpointed or logged run when ``chunk_rows``
 
 
 def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) -> Callable:
-    """The vmapped (and sharded) ``train`` / ``init`` / ``run(rows)`` / ``evaluate`` / ``evaluate_on``."""
+    """The vmapped (and sharded) ``train`` / ``init`` / ``run(rows)`` / ``evaluate`` / ``evaluate_on``
+    program of ``config``: ``what`` names it (``"evaluate"`` is ``loop.evaluate_state``;
+    ``"evaluate_on"`` takes every seed's policy parameters and one map per seed)."""
 
     options = compiler_options(config)
 
@@ -89,7 +91,7 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
             return shard_seeds(jax.vmap(run_rows), devices, 1)
         if what == "evaluate":
-            return shard_seeds(jax.vmap(functools.partial(loop.evaluate, config)), devices, 1)
+            return shard_seeds(jax.vmap(functools.partial(loop.evaluate_state, config)), devices, 1)
 
         def evaluate_on(params, env_params):  # the greedy policy of (params, one fixed map) per seed
             q_all = loop.q_values(config, params, env_params)

@@ -1,5 +1,9 @@
-"""Greedy evaluation of trained agents: on their own map (or validation maps), on another map
-of the same shape, and on batches of maps (held-out sets), plus a random-policy baseline.
+"""Greedy evaluation of trained agents, every seed at once, on the host: a batched state on its
+own map (or validation maps) or on another map of the same shape (``evaluate_seeds``), a
+``TrainResult`` (``evaluate_result``), every seed's network scored on a batch of maps (held-out
+sets: ``score_seeds_on_maps``) or on its own maps (``score_seeds_on_own_maps``), plus a
+random-policy baseline. The traced one-seed functions they compile are ``loop.evaluate_state``
+and ``loop.evaluate_params_on_maps``.
 
 Every program here is compiled once per config (``programs.program``) and reused.
 """
@@ -13,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan import planning
+from jaxplan import moved, planning
 from jaxplan.config import Config
 from jaxplan.env.types import EnvParams
 from jaxplan.training import loop
@@ -25,9 +29,10 @@ from jaxplan.training.state import TrainResult, TrainState
 EVAL_CHUNK = 200  # maps scored per compiled call (a network forward on every cell of each map)
 
 
-def evaluate(config: Config, state: TrainState, env_params: EnvParams | None = None, devices=None):
-    """Greedy evaluation of every seed of a (batched) state: ``(Evaluation, q_table)`` with a seed
-    axis, as ``loop.evaluate`` gives it (on random-map configs: means over the validation maps).
+def evaluate_seeds(config: Config, state: TrainState, env_params: EnvParams | None = None, devices=None):
+    """Greedy evaluation of every seed of a batched ``state`` (leading seed axis S), compiled
+    through the driver: ``(Evaluation (S,), q_table (S, H, W, 4))``, as ``loop.evaluate_state``
+    gives it per seed (on random-map configs: means over the validation maps, Q (S, M, H, W, 4)).
     ``env_params`` (one map, or one per seed) evaluates on another map of the same shape instead."""
     devices = resolve_devices(1 if devices is None else devices)
     seeds = int(np.shape(state.env_steps)[0])
@@ -49,12 +54,13 @@ def evaluate(config: Config, state: TrainState, env_params: EnvParams | None = N
 
 
 def evaluate_result(config: Config, result: TrainResult) -> planning.Evaluation:
-    """Greedy evaluation of every seed's final network in ``result`` (leading seed axis)."""
-    return evaluate(config, result.state)[0]
+    """Greedy evaluation of every seed's final network in ``result`` (leading seed axis S):
+    ``Evaluation`` with (S,) fields (``evaluate_seeds`` of its state)."""
+    return evaluate_seeds(config, result.state)[0]
 
 
 def _scores(config: Config, params, maps: EnvParams):
-    ev, _ = loop.evaluate_maps(config, params, maps)
+    ev, _ = loop.evaluate_params_on_maps(config, params, maps)
     return ev.success, ev.hit_hazard, ev.length
 
 
@@ -66,9 +72,9 @@ def _outcomes(success, hazard, length) -> dict[str, np.ndarray]:
     }
 
 
-def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[int] = ()) -> dict[str, Any]:
-    """Greedy walks of every seed's network (``params`` with a leading seed axis) on every map
-    of a batch (``maps``: M leading).
+def score_seeds_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[int] = ()) -> dict[str, Any]:
+    """Greedy walks of every seed's network (``params`` with a leading seed axis S) on every map
+    of a batch (``maps``: M leading, shared by every seed), on the host.
 
     Returns numpy arrays (S, M): ``success``, ``hazard``, ``length`` (moves, H*W when the walk
     never ends); and ``paths``: per seed, per ``gallery`` map, the greedy path ((L+1, 2) lists).
@@ -107,8 +113,10 @@ def evaluate_on_maps(config: Config, params, maps: EnvParams, gallery: Sequence[
     return out
 
 
-def evaluate_own_maps(config: Config, params, maps: EnvParams) -> dict[str, np.ndarray]:
-    """Greedy walks of seed s's network on seed s's own maps (both with a leading seed axis)."""
+def score_seeds_on_own_maps(config: Config, params, maps: EnvParams) -> dict[str, np.ndarray]:
+    """Greedy walks of seed s's network on seed s's own maps (``params`` and ``maps``: S leading,
+    M maps per seed): numpy arrays (S, M) ``success``, ``hazard``, ``length``, as in
+    ``score_seeds_on_maps``."""
     fn = stored_program(
         ("scores_own_maps", config.static_key()), lambda: jax.jit(jax.vmap(lambda p, m: _scores(config, p, m)))
     )
@@ -128,3 +136,9 @@ def random_walks(maps: EnvParams, walks: int, max_steps: int, seed: int = 0) -> 
 
     keys = jax.random.split(jax.random.key(seed), (walks, maps.cells.shape[0]))
     return _outcomes(*jax.device_get(stored_program(("random_walks", int(max_steps)), build)(keys, maps)))
+
+
+def __getattr__(name: str) -> Any:
+    """The names renamed in 0.2.0 (``evaluate``, ``evaluate_on_maps``, ``evaluate_own_maps``),
+    with a ``DeprecationWarning``."""
+    return moved.moved_name(__name__, name)

@@ -9,7 +9,7 @@ Shape of a run (``Config`` fields in brackets)::
         updates scan [log_every / train_freq]:  (``update_cycle``)
             env steps scan [train_freq] (``act``); one gradient update and target update (``learn``)
         [keep_best] the row's network kept if it scores at least the best so far (``keep_better``)
-    evaluate: the greedy policy handed over (``policy_params``: the last row's, or the kept one)
+    evaluate_state: the greedy policy handed over (``policy_params``: the last row's, or the kept one)
 
 Every step is unconditional (no ``lax.cond`` on batched predicates), so under ``vmap`` the
 program does only the work it needs. Everything that differs between one fixed map and a
@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxplan import planning
+from jaxplan import moved, planning
 from jaxplan.agents.losses import td_error, td_loss
 from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
 from jaxplan.agents.noise import uniform_index, unit_uniform
@@ -367,8 +367,9 @@ def run(config: Config, state: TrainState, num_rows: int) -> tuple[TrainState, M
     return jax.lax.scan(functools.partial(row, config), state, None, length=num_rows)
 
 
-def evaluate(config: Config, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:
-    """The greedy policy of ``state`` on its map: (Evaluation, Q table (H, W, 4)). The policy is
+def evaluate_state(config: Config, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:
+    """The greedy policy of one seed's ``state`` (unbatched; traced: vmap it for a seed axis)
+    on its map: (Evaluation of scalars, Q table (H, W, 4)). The policy is
     ``policy_params(state)``: the best row's with ``keep_best``, else the last.
 
     On random maps: means over the validation maps (``length_ratio`` over the maps whose
@@ -378,8 +379,9 @@ def evaluate(config: Config, state: TrainState) -> tuple[planning.Evaluation, ch
     return parts(config).source.evaluate(functools.partial(q_values, config), handed_over)
 
 
-def evaluate_maps(config: Config, params, maps: EnvParams) -> tuple[planning.Evaluation, chex.Array]:
-    """Greedy policy of ``params`` on a batch of maps (M, ...): per-map Evaluation (M,) and Q (M, H, W, 4).
+def evaluate_params_on_maps(config: Config, params, maps: EnvParams) -> tuple[planning.Evaluation, chex.Array]:
+    """Greedy policy of one network's ``params`` (unbatched; traced) on a batch of maps (M, ...):
+    per-map Evaluation (M,) and Q (M, H, W, 4).
 
     Works for any agent whose observation can be computed on those maps (a fixed-map agent
     too: that is the baseline that cannot generalise).
@@ -396,7 +398,7 @@ def train_one(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = N
     """A whole run of one seed: init (with prefill), every metrics row, and the final evaluation."""
     state = init(config, key, hparams, env_params)
     state, metrics = run(config, state, config.num_rows)
-    evaluation, q_all = evaluate(config, state)
+    evaluation, q_all = evaluate_state(config, state)
     return TrainResult(state=state, metrics=metrics, evaluation=evaluation, q_table=q_all)
 
 
@@ -408,3 +410,8 @@ def make_train(config: Config):
     as the driver does.
     """
     return functools.partial(train_one, config)
+
+
+def __getattr__(name: str) -> Any:
+    """The names renamed in 0.2.0 (``evaluate``, ``evaluate_maps``), with a ``DeprecationWarning``."""
+    return moved.moved_name(__name__, name)
