@@ -31,21 +31,20 @@ def test_names_of_0_2_0_are_the_objects_at_their_new_home(old, new, names):
 
 
 @pytest.mark.parametrize(
-    "config",
+    ("config", "small"),
     [
-        TINY_PAPER,
-        preset("dueling", "paper", map="paper-5x5"),
-        preset("dqn", "default", map="paper-5x5"),
-        preset("tabular", "paper", map="paper-5x5"),
-        Config(algorithm="dqn", map="random-5x5", obs_mode="grid", network="vin", hidden=(16,)),
+        (TINY_PAPER, True),
+        (preset("dueling", "paper", map="paper-5x5"), True),
+        (preset("dqn", "default", map="paper-5x5"), False),  # 64x64 hidden layers
+        (preset("tabular", "paper", map="paper-5x5"), True),
+        (Config(algorithm="dqn", map="random-5x5", obs_mode="grid", network="vin", hidden=(16,)), False),
     ],
 )
-def test_xla_reads_the_network_the_loop_builds(config):
-    obs_shape = loop.parts(config).obs_shape
-    network = xla.make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
-    assert network == loop.parts(config).network
-    params = jax.eval_shape(loop.parts(config).network.init, jax.random.key(0), jnp.zeros(obs_shape))
-    assert xla.small_network(config) == xla.small_kernels(params)
+def test_xla_reads_the_network_the_loop_builds(config, small):
+    p = loop.parts(config)
+    params = jax.eval_shape(p.network.init, jax.random.key(0), jnp.zeros(p.obs_shape))
+    assert xla.small_network(config) == xla.small_kernels(params) == small
+    assert (xla.compiler_options(config) is not None) == small
 
 
 def test_pad_then_trim_gives_back_the_lanes():

@@ -20,7 +20,7 @@ READOUT_FEATURES = 72  # value propagation network: the Q head's inputs per cell
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 # Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
 # a debugger and the bench (``reference_value_iteration``), read when a config's network is first
-# made (``training.loop.parts``), so set it before the process trains.
+# made (``training.parts.parts``), so set it before the process trains.
 VIN_REFERENCE_ENV = "JAXPLAN_VIN_REFERENCE"
 
 

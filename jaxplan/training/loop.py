@@ -22,7 +22,7 @@ keys and the seed axis are ``jaxplan.training.lanes``, the XLA options ``jaxplan
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple, cast
+from typing import Any, cast
 
 import chex
 import jax
@@ -31,7 +31,7 @@ import optax
 
 from jaxplan import moved, planning
 from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import NUM_ACTIONS, make_network, q_pair
+from jaxplan.agents.networks import NUM_ACTIONS, q_pair
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import (
@@ -49,14 +49,14 @@ from jaxplan.agents.replay import (
 )
 from jaxplan.carry import batched_like
 from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
-from jaxplan.env import observation_shape, observe
+from jaxplan.env import observe
 from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
 
 # Keys and batching (``lanes``) and the compiler options (``xla``) lived here until 0.2.0: their
 # old paths (``loop.seed_keys``, ``loop.batch_inputs``, ``loop.compiler_options``, ...) still resolve.
 from jaxplan.training.lanes import as_typed_key, batch_inputs, default_env_params, seed_keys  # noqa: F401
-from jaxplan.training.sources import MapSource, map_source
+from jaxplan.training.parts import Parts, parts  # noqa: F401 (Parts: re-exported)
 from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
 from jaxplan.training.xla import compiler_options  # noqa: F401
 
@@ -68,35 +68,6 @@ def noise_per_step(config: Config) -> int:
     """Uniforms per env step: ``NOISE_PER_STEP``, plus one for the next episode's start cell
     with ``exploring_starts``."""
     return NOISE_PER_STEP + int(config.exploring_starts)
-
-
-class Parts(NamedTuple):
-    """The objects a config's program is built from (made once per config)."""
-
-    network: Any  # a flax module: obs (..., *obs_shape) -> Q (..., NUM_ACTIONS)
-    tx: optax.GradientTransformation  # the update direction (the traced lr multiplies it)
-    source: MapSource  # where the maps come from
-    obs_shape: tuple[int, ...]
-
-
-def _optimizer(config: Config) -> optax.GradientTransformation:
-    """The update direction; the (traced) learning rate multiplies it in ``learn``."""
-    direction = {
-        "adam": optax.scale_by_adam(),
-        "rmsprop": optax.scale_by_rms(decay=0.9, eps=1e-8),
-        "sgd": optax.identity(),
-    }[config.optimizer]
-    if config.max_grad_norm > 0:
-        return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)
-    return direction
-
-
-@functools.lru_cache(maxsize=64)
-def parts(config: Config) -> Parts:
-    """The network, optimizer and map source of ``config`` (cached: configs are frozen)."""
-    obs_shape = observation_shape(config.obs_mode, config.map_shape)
-    network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
-    return Parts(network, _optimizer(config), map_source(config), obs_shape)
 
 
 # --------------------------------------------------------------------------- pieces

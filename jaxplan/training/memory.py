@@ -33,7 +33,7 @@ MAP_CELL_BYTES = 1 + 4 + 4 + 4 * F32
 @functools.lru_cache(maxsize=64)
 def param_count(config: Config) -> int:
     """Parameters of ``config``'s network (shapes only: nothing is allocated)."""
-    from jaxplan.training.loop import parts
+    from jaxplan.training.parts import parts
 
     p = parts(config)
     shapes = jax.eval_shape(p.network.init, jax.random.key(0), jnp.zeros(p.obs_shape))
@@ -43,7 +43,7 @@ def param_count(config: Config) -> int:
 def bytes_per_seed(config: Config) -> dict[str, int]:
     """The estimate's parts for one seed, in bytes: ``replay``, ``params`` (every copy),
     ``batch`` and ``maps`` (the map's V*/Q* tables; on random maps the validation maps')."""
-    from jaxplan.training.loop import parts
+    from jaxplan.training.parts import parts
 
     obs = math.prod(parts(config).obs_shape)
     # obs, next_obs (float32), action, reward, terminated; done for n-step returns, a priority

@@ -23,9 +23,9 @@ from collections.abc import Iterator
 import jax
 import jax.numpy as jnp
 
-from jaxplan.agents.networks import make_network, small_kernels
+from jaxplan.agents.networks import small_kernels
 from jaxplan.config import Config
-from jaxplan.env import observation_shape
+from jaxplan.training.parts import parts
 
 # XLA:CPU's MLIR fusion emitters off (``jax.jit``'s ``compiler_options``): for programs whose
 # network has only small weight matrices (``networks.small_kernels``) the older elemental emitters
@@ -67,12 +67,11 @@ def cpu_options(options: dict) -> dict | None:
 
 @functools.lru_cache(maxsize=64)
 def small_network(config: Config) -> bool:
-    """Whether ``config``'s network (the module ``loop.parts`` builds, from the same fields) has
-    only small weight matrices (``networks.small_kernels``): read from its parameters' shapes
-    (``jax.eval_shape``, nothing compiles). Cached: configs are frozen."""
-    obs_shape = observation_shape(config.obs_mode, config.map_shape)
-    network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
-    return small_kernels(jax.eval_shape(network.init, jax.random.key(0), jnp.zeros(obs_shape)))
+    """Whether ``config``'s network (``parts.parts(config).network``) has only small weight
+    matrices (``networks.small_kernels``): read from its parameters' shapes (``jax.eval_shape``,
+    nothing compiles). Cached: configs are frozen."""
+    p = parts(config)
+    return small_kernels(jax.eval_shape(p.network.init, jax.random.key(0), jnp.zeros(p.obs_shape)))
 
 
 def compiler_options(config: Config) -> dict | None:
