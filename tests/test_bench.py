@@ -134,8 +134,8 @@ def test_numpy_baseline_gradient_is_jax_grad_of_the_trainers_loss(algorithm):
         return {"params": {"Dense_0": {"kernel": layers[0][0], "bias": layers[0][1]},
                            "q": {"kernel": layers[1][0], "bias": layers[1][1]}}}  # fmt: skip
 
-    value, grads = agent.loss_and_grads(*batch)
-    jbatch = Transition(*(jnp.asarray(x) for x in batch))
+    value, grads = agent.loss_and_grads(batch.obs, batch.action, batch.reward, batch.next_obs, batch.terminated)
+    jbatch = jax.tree.map(jnp.asarray, batch)
     jvalue, jgrads = jax.value_and_grad(
         lambda p: loop.loss(config, p, flax(agent.target), jbatch, config.hyperparams())
     )(flax(agent.params))

@@ -316,11 +316,14 @@ PINNED_COMPARE_PAPER_ADDS = "b469f42ad42d499a24a7ed4e" if CPU_KIND == "epyc-avx2
 PINNED_COMPARE_ADDS = "930989d4eb360d353e4c1072" if CPU_KIND == "epyc-avx2" else None
 
 
+COMPONENTS_OFF = {"n_step": 1, "prioritized": False, "priority_alpha": 0.6, "priority_beta": 0.4}
+
+
 def _compare_quick(tmp_path, *args: str) -> dict:
     """``compare.py --quick --full-budget`` in a fresh process (every run trains its budget, in
     one program, as when the digests were pinned): its results.json presets, with the config
     fields and keys added since dropped (keep_best, on in the default preset's DQNs; lr_decay_to,
-    1; n_step, 1; the env steps each run trained, its whole budget here)."""
+    1; n_step, 1; prioritized and its exponents, off; the env steps each run trained, its whole budget here)."""
     out = tmp_path / "compare"
     proc = subprocess.run(
         [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget", "--no-cache"]
@@ -336,7 +339,8 @@ def _compare_quick(tmp_path, *args: str) -> dict:
         for alg, config in preset_doc["configs"].items():
             assert config.pop("keep_best") is (name == "default" and alg != "tabular"), (name, alg)
             assert config.pop("lr_decay_to") == 1.0
-            assert config.pop("n_step") == 1
+            for field, off in COMPONENTS_OFF.items():  # issue 37's components, each off by default
+                assert config.pop(field) == off, (name, alg, field)
             assert preset_doc["algorithms"][alg].pop("steps_run") == config["total_steps"]
     return doc["presets"]
 
