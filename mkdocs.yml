@@ -18,6 +18,7 @@ nav:
       - results/index.md
       - The paper comparison (2026-12-22): results/2026-12-22-compare.md
       - Quick to trust (2026-12-22): results/2026-12-22-quick-to-trust.md
+      - The components' cost (2026-12-22): results/2026-12-22-components.md
       - Generalization (2026-12-18): results/2026-12-18-generalize.md
       - The map suite (2026-12-17): results/2026-12-17-suite.md
       - Benchmarks (2026-12-16 to 18): results/2026-12-18-bench.md
