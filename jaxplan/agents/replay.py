@@ -157,13 +157,16 @@ def _priorities(buffer: Replay) -> chex.Array:
     return buffer.priority
 
 
+def _filled_priorities(buffer: Replay) -> chex.Array:
+    """The priorities of the filled slots, 0 elsewhere: (capacity,) float32."""
+    return jnp.where(jnp.arange(buffer.capacity) < buffer.size, _priorities(buffer), 0.0)
+
+
 def prioritized_slots(buffer: Replay, u: chex.Array) -> chex.Array:
     """Proportional prioritized sampling (Schaul et al., 2016): slot ``i`` of the filled ones with
     probability ``priority[i] / sum(priority)`` (priorities already raised to alpha), one per
     uniform of ``u`` (B,) in [0, 1), by the inverse of the priorities' running sum: int32 (B,)."""
-    priority = _priorities(buffer)
-    filled = jnp.arange(buffer.capacity) < buffer.size
-    cdf = jnp.cumsum(jnp.where(filled, priority, 0.0))  # (capacity,)
+    cdf = jnp.cumsum(_filled_priorities(buffer))  # (capacity,)
     slots = jnp.searchsorted(cdf, u * cdf[-1], side="right")
     return jnp.minimum(slots, jnp.maximum(buffer.size - 1, 0)).astype(jnp.int32)
 
@@ -172,10 +175,7 @@ def importance_weights(buffer: Replay, slots: chex.Array, beta: chex.Array) -> c
     """The importance-sampling weights of prioritized ``slots`` (B,): ``(N P(i)) ** -beta`` for the
     ``N`` filled slots and ``P(i)`` the sampling probability, divided by the batch's largest (so
     that they only scale updates down): float32 (B,) in (0, 1]."""
-    priority = _priorities(buffer)
-    filled = jnp.arange(buffer.capacity) < buffer.size
-    total = jnp.sum(jnp.where(filled, priority, 0.0))
-    prob = priority[slots] / total
+    prob = _priorities(buffer)[slots] / jnp.sum(_filled_priorities(buffer))
     w = (buffer.size.astype(jnp.float32) * prob) ** -beta
     return w / jnp.max(w)
 

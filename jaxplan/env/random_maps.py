@@ -21,19 +21,18 @@ from jaxplan.env.map_names import RANDOM_FORMS, parse_random
 from jaxplan.env.spaces import Box, Discrete
 from jaxplan.env.types import EnvParams, EnvState
 
-FORMS = RANDOM_FORMS  # the random-map names (``map_names``: the whole grammar)
-_parse = parse_random
+FORMS = RANDOM_FORMS  # the random-map names, kept under their 0.1.0 name (``map_names``: the whole grammar)
 
 
 def random_map_shape(name: str) -> tuple[int, int] | None:
     """The frame (H, W) of a map name ``"random-HxW"`` or ``"random-hxw-HxW"``, else None."""
-    parsed = _parse(name)
+    parsed = parse_random(name)
     return None if parsed is None else parsed[1]
 
 
 def random_map_min_shape(name: str) -> tuple[int, int] | None:
     """The smallest window (h, w) of ``"random-hxw-HxW"``, (H, W) of ``"random-HxW"``, else None."""
-    parsed = _parse(name)
+    parsed = parse_random(name)
     return None if parsed is None else parsed[0]
 
 
@@ -48,10 +47,10 @@ def _fitting_name(min_shape: tuple[int, int], shape: tuple[int, int]) -> str:
 
 def distribution_problems(name: str, wall_density, hazard_density) -> list[str]:
     """Problems of a ``random-HxW`` or ``random-hxw-HxW`` name and its densities."""
-    parsed = _parse(name)
+    parsed = parse_random(name)
     problems = []
     if parsed is None:
-        return [f"map: {name!r} is not of the form {FORMS}"]
+        return [f"map: {name!r} is not of the form {RANDOM_FORMS}"]
     (min_h, min_w), (h, w) = parsed
     if not (C.MIN_SIZE <= h <= C.MAX_SIZE and C.MIN_SIZE <= w <= C.MAX_SIZE) or h * w < 2:
         what = "size" if (min_h, min_w) == (h, w) else "frame size"
