@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 
 from jaxplan.env import check_settings
-from jaxplan.env.gridworld import settings_problems
+from jaxplan.env.gridworld import settings_problems, value_range
 from jaxplan.env.maps import format_problems
 from jaxplan.env.random_maps import density_problems, distribution_problems, random_map_min_shape, random_map_shape
 
@@ -37,6 +37,7 @@ __all__ = [
     "DQN_ALGORITHMS",
     "INITS",
     "LOSSES",
+    "MAX_ATOMS",
     "MAX_COUNT",
     "MAX_N_STEP",
     "NETWORKS",
@@ -62,6 +63,9 @@ INITS = ("default", "tutorial")
 # counts in int32.
 MAX_COUNT = 2**31 - 1
 MAX_N_STEP = 1000  # the longest n-step return (each update gathers batch_size x n_step steps)
+MAX_ATOMS = 1001  # the C51 head's most atoms (each update projects batch_size x num_atoms^2 weights)
+# Networks with the C51 head and noisy layers (the planning networks' readouts have neither yet).
+HEAD_NETWORKS = ("mlp", "cnn")
 
 
 @struct.dataclass
@@ -121,6 +125,12 @@ class Config:
     prioritized: bool = False  # proportional prioritized replay (Schaul et al., 2016)
     priority_alpha: float = 0.6  # prioritized replay: sampling probability ~ priority ** alpha
     priority_beta: float = 0.4  # prioritized replay: importance-weight exponent, annealed to 1 over the updates
+    distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al., 2017)
+    num_atoms: int = 51  # C51: atoms of the support
+    v_min: float = -1.0  # C51: the support's lowest return (it must cover the rewards' discounted range)
+    v_max: float = 1.0  # C51: the support's highest return
+    noisy: bool = False  # factorised Gaussian noisy layers in the head (Fortunato et al., 2018)
+    noisy_sigma: float = 0.5  # noisy layers: sigma0 (the noise scale at init is sigma0 / sqrt(fan in))
 
     # Config fields that are traced (``HyperParams``' fields less ``double``).
     TRACED = tuple(f.name for f in dataclasses.fields(HyperParams) if f.name != "double")
@@ -319,6 +329,17 @@ RULES: tuple[Rule, ...] = (
     Rule("prioritized", lambda v: isinstance(v, bool), "true or false", "prioritized=false"),
     Rule("priority_alpha", _within(0.0, 1.0), "0 <= priority_alpha <= 1 (0 samples uniformly)", "priority_alpha=0.6"),
     Rule("priority_beta", _within(0.0, 1.0), "0 <= priority_beta <= 1 (annealed to 1)", "priority_beta=0.4"),
+    Rule("distributional", lambda v: isinstance(v, bool), "true or false", "distributional=false"),
+    Rule(
+        "num_atoms",
+        lambda v: _count(v) and 2 <= v <= MAX_ATOMS,
+        f"an integer in [2, {MAX_ATOMS}] (51 in C51)",
+        "num_atoms=51",
+    ),
+    Rule("v_min", _real, "a finite return", "v_min=-1.0"),
+    Rule("v_max", _real, "a finite return", "v_max=1.0"),
+    Rule("noisy", lambda v: isinstance(v, bool), "true or false", "noisy=false"),
+    Rule("noisy_sigma", lambda v: _real(v) and v > 0, "a finite sigma0 > 0 (0.5 in the paper)", "noisy_sigma=0.5"),
     Rule("exploring_starts", lambda v: isinstance(v, bool), "true or false", "exploring_starts=false"),
     Rule("keep_best", lambda v: isinstance(v, bool), "true or false", "keep_best=false"),
 )
@@ -387,6 +408,7 @@ def _combination_problems(c: Config) -> list[str]:
         p.append(f"network: 'table' is only for algorithm='tabular' (got {c.algorithm!r})")
     if c.network in ("cnn", *PLANNING_NETWORKS) and c.obs_mode != "grid":
         p.append(f"network: {c.network!r} needs obs_mode='grid' (got {c.obs_mode!r})")
+    p.extend(_head_problems(c))
     if isinstance(c.exploring_starts, bool) and c.exploring_starts and c.random_maps:
         p.append("exploring_starts: true on random maps; rule: fixed maps only (their starts vary already)")
     if c.random_maps:
@@ -396,6 +418,33 @@ def _combination_problems(c: Config) -> list[str]:
         p.extend(density_problems(c.wall_density, c.hazard_density))  # unused here, still checked
         _, env_problems = check_settings(c.map, c.max_steps, c.obs_mode)
         p.extend(env_problems)
+    return p
+
+
+def _head_problems(c: Config) -> list[str]:
+    """The C51 head's support against the rewards' discounted range, and the heads' networks."""
+    p = []
+    for on, name in ((c.distributional, "distributional"), (c.noisy, "noisy")):
+        if on is True and c.network not in HEAD_NETWORKS:
+            p.append(
+                f"{name}: true with network {c.network!r}; rule: the C51 head and noisy layers are for"
+                f" network {' or '.join(HEAD_NETWORKS)}; fix: network=mlp (or {name}=false)"
+            )
+    if c.distributional is not True or not (_real(c.v_min) and _real(c.v_max) and _real(c.discount)):
+        return p
+    if c.v_min >= c.v_max:
+        p.append(f"v_max: {c.v_max!r} <= v_min {c.v_min!r}; rule: v_min < v_max; fix: v_max={max(1.0, c.v_min + 1):g}")
+        return p
+    lo, hi = value_range(c.discount)  # the paper's rewards, which training uses
+    for name, value, bound, short in (("v_min", c.v_min, lo, c.v_min > lo), ("v_max", c.v_max, hi, c.v_max < hi)):
+        if short:
+            side = "lowest" if name == "v_min" else "highest"
+            rule = f"{name} {'<=' if name == 'v_min' else '>='} {bound:g}"
+            p.append(
+                f"{name}: {value!r} does not reach the {side} discounted return {bound:g} (discount"
+                f" {c.discount!r}, the paper's rewards); rule: the C51 support covers the returns, {rule};"
+                f" fix: {name}={bound:g}"
+            )
     return p
 
 

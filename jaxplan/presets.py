@@ -1,4 +1,4 @@
-"""Named presets (``paper``, ``default``, the tabular baseline) and the ``default`` preset's
+"""Named presets (``paper``, ``default``, ``rainbow``, the tabular baseline) and the ``default`` preset's
 budget from the map: how many env steps, how long epsilon anneals, the discount and the episode
 limit (``map_budget``), in whole metrics rows (``fit_total_steps``).
 
@@ -99,13 +99,24 @@ _TABULAR = dict(
     log_every=1_000,
 )
 
-PRESETS = {"paper": _PAPER, "default": _DEFAULT}
+# Rainbow (Hessel et al., 2018) on the default preset: its Double + Dueling learner with
+# three-step returns, prioritized replay, the C51 head and noisy layers, at the default preset's
+# settings and map budget otherwise. Epsilon keeps the default's schedule: with noisy layers
+# alone (epsilon 0, as in Rainbow) no seed of 8 found the paper map's path (docs/decisions.md).
+_RAINBOW = dict(_DEFAULT, n_step=3, prioritized=True, distributional=True, noisy=True)
+
+PRESETS = {"paper": _PAPER, "default": _DEFAULT, "rainbow": _RAINBOW}
+# Presets whose budget follows the map (``map_budget``).
+MAP_BUDGET_PRESETS = ("default", "rainbow")
 
 
 def preset(algorithm: str = "double_dueling", name: str = "default", **overrides: Any) -> Config:
-    """The ``name`` preset (``"paper"`` or ``"default"``) for ``algorithm``, with overrides.
+    """The ``name`` preset (``"paper"``, ``"default"`` or ``"rainbow"``) for ``algorithm``, with overrides.
 
-    ``"default"`` takes its budget from the map (``map_budget``: total steps, epsilon schedule,
+    ``"rainbow"`` is ``"default"`` with every component of issue 37's ablation on (three-step
+    returns, prioritized replay, C51, noisy layers); with ``algorithm="double_dueling"`` (the
+    default) it is Rainbow, with another algorithm Rainbow less the Double target or the Dueling
+    head. ``"default"`` and ``"rainbow"`` take their budget from the map (``map_budget``: total steps, epsilon schedule,
     discount, time limit, row length); fields given in ``overrides`` still win, and with a
     ``total_steps`` of the user's only the discount and the time limit come from the map.
     ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
@@ -124,7 +135,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
     if isinstance(overrides.get("map"), str) and random_map_shape(overrides["map"]) is not None:
         base["exploring_starts"] = False  # random maps start anywhere already
         base["keep_best"] = False  # a sample of validation maps ranks rows only roughly (see _DEFAULT)
-    if name == "default":
+    if name in MAP_BUDGET_PRESETS:
         budget = map_budget(overrides.get("map", Config.map), overrides.get("learning_starts", base["learning_starts"]))
         if "total_steps" in overrides:  # the user's budget: only the map's discount and time limit follow the map
             budget = {k: v for k, v in budget.items() if k in ("discount", "max_steps")}

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxplan.config import ALGORITHMS, Config, field_names
+from jaxplan.env.gridworld import value_range
 from jaxplan.presets import preset
 
 DQN_ALGORITHMS = ("dqn", "double", "dueling", "double_dueling")
@@ -143,7 +144,7 @@ def test_replace_validates_again_and_rejects_unknown_keys():
 # --------------------------------------------------------------------------- presets
 
 
-@pytest.mark.parametrize("name", ["paper", "default"])
+@pytest.mark.parametrize("name", ["paper", "default", "rainbow"])
 @pytest.mark.parametrize("algorithm", [*ALGORITHMS, "improved"])
 def test_every_preset_builds(algorithm, name):
     config = preset(algorithm, name)
@@ -428,3 +429,64 @@ def test_priority_exponents_are_in_the_unit_interval(field, value):
 def test_prioritized_is_a_bool(value):
     with pytest.raises(ValueError, match="prioritized: .*rule: true or false"):
         Config(prioritized=value)
+
+
+# --------------------------------------------------------------------------- C51, noisy layers, rainbow
+
+
+def test_the_c51_support_must_cover_the_discounted_returns():
+    """The paper's rewards (+1 goal, -1 hazard, nothing else) give returns in [-1, 1] at any discount."""
+    assert value_range(0.9) == (-1.0, 1.0) and value_range(1.0) == (-1.0, 1.0)
+    # the hazard's step -0.1 - 1; endless steps -0.1 / 0.1; the goal's step 1 - 0.1
+    assert value_range(0.9, reward_step=-0.1) == pytest.approx((-1.1, 0.9))
+    assert value_range(0.5, reward_bump=-1.0, reward_hazard=-0.5) == (-2.0, 1.0)
+    assert value_range(1.0, reward_step=-0.1)[0] == -math.inf
+    with pytest.raises(ValueError, match=r"v_min: -0.5 does not reach the lowest discounted return -1 .*fix: v_min=-1"):
+        Config(distributional=True, v_min=-0.5)
+    with pytest.raises(ValueError, match=r"v_max: 0.0 <= v_min 0.0; rule: v_min < v_max; fix: v_max=1"):
+        Config(distributional=True, v_min=0.0, v_max=0.0)
+    assert Config(v_min=0.0).v_min == 0.0, "unused without the C51 head"
+    assert Config(distributional=True, v_min=-10.0, v_max=10.0).v_max == 10.0
+
+
+@pytest.mark.parametrize("value", [1, 0, 1002, 2.0, True])
+def test_num_atoms_is_a_count_from_two(value):
+    with pytest.raises(ValueError, match=r"num_atoms: .*rule: an integer in \[2, 1001\]"):
+        Config(num_atoms=value)
+
+
+@pytest.mark.parametrize(("field", "value"), [("noisy_sigma", 0.0), ("noisy_sigma", math.inf), ("noisy", "yes")])
+def test_noisy_settings_are_checked(field, value):
+    with pytest.raises(ValueError, match=f"{field}: "):
+        Config(**{field: value})
+
+
+@pytest.mark.parametrize("field", ["distributional", "noisy"])
+def test_the_heads_are_for_the_mlp_and_the_cnn(field):
+    with pytest.raises(ValueError, match=f"{field}: true with network 'vin'; rule: .* network mlp or cnn"):
+        Config(network="vin", obs_mode="grid", **{field: True})
+    assert getattr(Config(network="cnn", obs_mode="grid", **{field: True}), field)
+
+
+def test_the_rainbow_preset_is_the_default_with_every_component():
+    rainbow, default = preset("double_dueling", "rainbow", map="maze-10x10"), preset("double_dueling", map="maze-10x10")
+    on = {"n_step": 3, "prioritized": True, "distributional": True, "noisy": True}
+    assert {k: getattr(rainbow, k) for k in on} == on
+    assert (
+        rainbow.replace(n_step=1, prioritized=False, distributional=False, noisy=False) == default
+    )  # the map budget too
+    assert preset("dqn", "rainbow").algorithm == "dqn" and preset("dqn", "rainbow").distributional
+
+
+def test_a_run_whose_rewards_leave_the_support_is_refused_before_compiling(monkeypatch):
+    from jaxplan.env import make_params
+    from jaxplan.training import driver
+
+    monkeypatch.setattr(driver, "train_one_shot", lambda *a, **k: pytest.fail("compiled"))
+    config = preset("dqn", "default", map="corridor-1x4", distributional=True)
+    shaped = make_params("corridor-1x4", reward_bump=-0.5)  # endless bumps: -0.5 / (1 - 0.9) = -5
+    with pytest.raises(ValueError, match=r"v_min, v_max: \[-1, 1\] does not cover .* \[-5, 1\].*fix: v_min=-5 v_max=1"):
+        driver.train(config, seeds=2, env_params=shaped)
+    endless = make_params("corridor-1x4", reward_step=-0.1)
+    with pytest.raises(ValueError, match="discount: 1 with a reward on every step"):
+        driver.train(config.replace(discount=1.0), seeds=2, env_params=endless)

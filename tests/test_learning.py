@@ -80,12 +80,21 @@ def test_corridor_q_at_start_is_within_a_tenth_of_q_star(algorithm):
         pytest.param(
             {"n_step": 3, "prioritized": True}, marks=pytest.mark.xdist_group("corridor-per"), id="n-step-prioritized"
         ),
+        pytest.param({"distributional": True}, marks=pytest.mark.xdist_group("corridor-c51"), id="c51"),
+        pytest.param(
+            {"n_step": 3, "prioritized": True, "distributional": True, "noisy": True, "total_steps": 9_200},
+            marks=pytest.mark.xdist_group("corridor-rainbow"),
+            id="n-step-prioritized-c51-noisy",
+        ),
     ],
 )
 def test_corridor_components_learn_q_star(components):
-    """Three-step returns (``n_step=3``), alone and with prioritized replay, on the corridor: DQN
-    and Double DQN (one program) reach Q* at the start within a tenth, as the one-step targets
-    do, and walk the optimal path."""
+    """Three-step returns (``n_step=3``), alone and with prioritized replay, the C51 head alone,
+    and all four with noisy layers, on the corridor: DQN and Double DQN (one program) reach Q* at
+    the start within a tenth, as the one-step targets do, and walk the optimal path (C51's Q is
+    its distribution's mean; the greedy policy of noisy layers is their mean weights'). Noisy
+    layers get 9,200 env steps: at 3,200 their Q of the rarely taken bumps was still 0.11-0.21
+    off (their noise scales still large), at 9,200 at most 0.06."""
     config = _corridor_config("dqn").replace(**components)
     q_star = np.asarray(planning.value_iteration(make_params("corridor-1x4"), config.discount).q[0, 0])
     hp = config.hyperparams()

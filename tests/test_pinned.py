@@ -316,7 +316,18 @@ PINNED_COMPARE_PAPER_ADDS = "b469f42ad42d499a24a7ed4e" if CPU_KIND == "epyc-avx2
 PINNED_COMPARE_ADDS = "930989d4eb360d353e4c1072" if CPU_KIND == "epyc-avx2" else None
 
 
-COMPONENTS_OFF = {"n_step": 1, "prioritized": False, "priority_alpha": 0.6, "priority_beta": 0.4}
+COMPONENTS_OFF = {
+    "n_step": 1,
+    "prioritized": False,
+    "priority_alpha": 0.6,
+    "priority_beta": 0.4,
+    "distributional": False,
+    "num_atoms": 51,
+    "v_min": -1.0,
+    "v_max": 1.0,
+    "noisy": False,
+    "noisy_sigma": 0.5,
+}
 
 
 def _compare_quick(tmp_path, *args: str) -> dict:

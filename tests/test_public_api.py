@@ -12,8 +12,8 @@ from jaxplan import moved
 PUBLIC = {
     "jaxplan": ["Config", "HyperParams", "TrainResult", "__version__", "evaluate", "make_train", "preset", "train"],
     "jaxplan.config": [
-        "ALGORITHMS", "ALIASES", "Config", "DQN_ALGORITHMS", "HyperParams", "INITS", "LOSSES", "MAX_COUNT",
-        "MAX_N_STEP", "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "field_names",
+        "ALGORITHMS", "ALIASES", "Config", "DQN_ALGORITHMS", "HyperParams", "INITS", "LOSSES", "MAX_ATOMS",
+        "MAX_COUNT", "MAX_N_STEP", "NETWORKS", "OPTIMIZERS", "PLANNING_NETWORKS", "field_names",
     ],
     "jaxplan.presets": ["BUDGET_FIELDS", "PRESETS", "fit_total_steps", "map_budget", "preset"],
     "jaxplan.config_io": ["build", "check_field", "coerce", "parse_sets", "read_table"],
@@ -35,7 +35,8 @@ PUBLIC = {
         "score_seeds_on_maps", "seed_keys", "solved_rows", "train", "train_one",
     ],
     "jaxplan.agents": [
-        "QNetwork", "QTable", "Replay", "Transition", "double_q_learning_td", "epsilon_greedy",
+        "NoisyDense", "QNetwork", "QTable", "Replay", "Transition", "categorical_projection",
+        "categorical_q_td", "double_q_learning_td", "epsilon_greedy",
         "epsilon_greedy_uniform", "linear_epsilon", "make_network", "q_learning_td", "replay_add",
         "replay_gather", "replay_init", "replay_sample", "sample_slots", "td_error", "uniform_index",
         "unit_uniform",

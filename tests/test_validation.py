@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxplan import cli
-from jaxplan.config import MAX_COUNT, MAX_N_STEP, Config, field_names
+from jaxplan.config import MAX_ATOMS, MAX_COUNT, MAX_N_STEP, Config, field_names
 from jaxplan.config_io import build
 from jaxplan.env import get_map, read_map_spec
 from jaxplan.errors import UsageError
@@ -36,8 +36,8 @@ def _problems(sets: list[str], algorithm: str | None = None, map_name: str | Non
 @pytest.mark.parametrize("field", INT_FIELDS)
 def test_every_integer_field_fits_int32(field):
     """Each integer field takes its largest int32 value's neighbour as an error naming the bound
-    (int32's, or the field's own when tighter: ``n_step``'s), whose suggested fix is accepted."""
-    bound = {"n_step": MAX_N_STEP}.get(field, MAX_COUNT)
+    (int32's, or the field's own when tighter: ``n_step``'s, ``num_atoms``'), whose suggested fix is accepted."""
+    bound = {"n_step": MAX_N_STEP, "num_atoms": MAX_ATOMS}.get(field, MAX_COUNT)
     problems = _problems([f"{field}={MAX_COUNT + 1}"])
     assert problems and any(p.startswith(f"{field}: {MAX_COUNT + 1}") and str(bound) in p for p in problems)
     fixed = dict(FIX.findall(next(p for p in problems if p.startswith(field))))

@@ -1,5 +1,8 @@
-"""The learner's parts: Q-networks, TD losses, replay, noise and the epsilon-greedy actor."""
+"""The learner's parts: Q-networks (noisy layers, the C51 head), TD losses, replay, noise and the
+epsilon-greedy actor."""
 
+from jaxplan.agents.categorical import categorical_projection, categorical_q_td
+from jaxplan.agents.heads import NoisyDense
 from jaxplan.agents.losses import double_q_learning_td, q_learning_td, td_error
 from jaxplan.agents.networks import QNetwork, QTable, make_network
 from jaxplan.agents.noise import uniform_index, unit_uniform
@@ -15,10 +18,13 @@ from jaxplan.agents.replay import (
 )
 
 __all__ = [
+    "NoisyDense",
     "QNetwork",
     "QTable",
     "Replay",
     "Transition",
+    "categorical_projection",
+    "categorical_q_td",
     "double_q_learning_td",
     "epsilon_greedy",
     "epsilon_greedy_uniform",

@@ -1,6 +1,7 @@
 """The Q-networks' layers and heads: dense layers whose small kernels run as multiply-adds
-(``small_kernels``), the initialisers of the two init schemes, and the Q head with its optional
-dueling form ``Q = V + (A - mean_a A)`` (Wang et al., 2016) written as adds."""
+(``small_kernels``), factorised noisy layers (``NoisyDense``), the initialisers of the two init
+schemes, and the Q head with its optional dueling form ``Q = V + (A - mean_a A)`` (Wang et al.,
+2016) written as adds, its optional categorical (C51) output."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 NUM_ACTIONS = 4
+NOISE_RNG = "noise"  # the flax RNG stream of the noisy layers' draws; without it they use their means
 # Set (to anything but 0) for the dueling head's reference: ``jnp.mean`` and autodiff in place of
 # ``_dueling_combine``'s adds; read when a network is traced, so set it before the process trains.
 PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
@@ -77,6 +79,47 @@ def _dense_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_el
 
 def dense(features: int, kernel_init, bias_init, name: str | None = None) -> nn.Dense:
     return nn.Dense(features, kernel_init=kernel_init, bias_init=bias_init, dot_general=_dense_dot_general, name=name)
+
+
+def _flat_uniform(bound: float):
+    """U(-bound, bound), drawn flat and reshaped (see ``initializers``)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, (math.prod(shape),), dtype, -bound, bound).reshape(shape)
+
+    return init
+
+
+def _signed_sqrt(x: chex.Array) -> chex.Array:
+    return jnp.sign(x) * jnp.sqrt(jnp.abs(x))
+
+
+class NoisyDense(nn.Module):
+    """A factorised Gaussian noisy linear layer (Fortunato et al., 2018): x (..., I) -> (..., O),
+    ``y = x @ (mu_W + sigma_W * f(e_in) f(e_out)^T) + mu_b + sigma_b * f(e_out)`` with
+    ``f(e) = sign(e) sqrt(|e|)`` and e_in (I,), e_out (O,) standard normal, one draw per call from
+    the ``NOISE_RNG`` stream; without that stream (the greedy policy, evaluation) ``y = x @ mu_W +
+    mu_b``. Init as in the paper: mu ~ U(-1/sqrt(I), 1/sqrt(I)), sigma = ``sigma0`` / sqrt(I)."""
+
+    features: int
+    sigma0: float = 0.5
+
+    @nn.compact
+    def __call__(self, x: chex.Array) -> chex.Array:
+        fan_in = x.shape[-1]
+        scale = 1.0 / math.sqrt(fan_in)
+        kernel = self.param("kernel", _flat_uniform(scale), (fan_in, self.features))
+        bias = self.param("bias", _flat_uniform(scale), (self.features,))
+        sigma_kernel = self.param(
+            "sigma_kernel", nn.initializers.constant(self.sigma0 * scale), (fan_in, self.features)
+        )
+        sigma_bias = self.param("sigma_bias", nn.initializers.constant(self.sigma0 * scale), (self.features,))
+        if self.has_rng(NOISE_RNG):
+            e = _signed_sqrt(jax.random.normal(self.make_rng(NOISE_RNG), (fan_in + self.features,)))
+            e_in, e_out = e[:fan_in], e[fan_in:]
+            kernel = kernel + sigma_kernel * (e_in[:, None] * e_out[None, :])
+            bias = bias + sigma_bias * e_out
+        return _dense_dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ()))) + bias
 
 
 def small_kernels(params) -> bool:
@@ -175,44 +218,66 @@ def q_heads(
     num_actions: int,
     init: str,
     separate_value: bool = False,
+    num_atoms: int = 1,
+    noisy_sigma: float = 0.0,
 ):
     """features (..., F) -> Q (..., num_actions) for each of ``inputs``, through one set of layers:
     ReLU ``hidden`` dense layers, then a plain Q layer ("q") or the dueling head ("value",
     "advantage"). With ``separate_value`` the dueling value stream has ReLU ``hidden`` layers of
     its own ("value_hidden_0", ...) in place of sharing the advantage's (Wang et al. 2016's two
-    streams). Called from a module's compact ``__call__``, so the layers are that module's
-    submodules (Dense_0, ..., q)."""
+    streams). With ``num_atoms`` > 1 each Q is C51's logits (..., num_actions, num_atoms) instead
+    (dueling combines the logits, as in Rainbow); with ``noisy_sigma`` > 0 every layer is a
+    ``NoisyDense`` of that sigma0. Called from a module's compact ``__call__``, so the layers are
+    that module's submodules (Dense_0, ..., q)."""
     kernel_init, bias_init = initializers(init)
-    layers = [dense(width, kernel_init, bias_init) for width in hidden]
+
+    def layer(width: int, name: str | None = None) -> nn.Module:
+        if noisy_sigma > 0:
+            return NoisyDense(width, noisy_sigma, name=name)
+        return dense(width, kernel_init, bias_init, name=name)
+
+    atoms = max(num_atoms, 1)
+    layers = [layer(width) for width in hidden]
     value_layers = layers
     if dueling:
         if separate_value:
-            value_layers = [
-                dense(width, kernel_init, bias_init, name=f"value_hidden_{i}") for i, width in enumerate(hidden)
-            ]
-        value = dense(1, kernel_init, bias_init, name="value")
-        advantage = dense(num_actions, kernel_init, bias_init, name="advantage")
+            value_layers = [layer(width, name=f"value_hidden_{i}") for i, width in enumerate(hidden)]
+        value = layer(atoms, name="value")
+        advantage = layer(num_actions * atoms, name="advantage")
     else:
-        q = dense(num_actions, kernel_init, bias_init, name="q")
+        q = layer(num_actions * atoms, name="q")
 
     def stream(x, stream_layers):
-        for layer in stream_layers:
-            x = nn.relu(layer(x))
+        for stream_layer in stream_layers:
+            x = nn.relu(stream_layer(x))
         return x
+
+    def by_action(out):  # (..., A * N) -> (..., A, N) logits
+        return out if num_atoms <= 1 else out.reshape((*out.shape[:-1], num_actions, num_atoms))
 
     def head(x):
         h = stream(x, layers)
         if not dueling:
-            return q(h)
+            return by_action(q(h))
         a = advantage(h)
         h_value = stream(x, value_layers) if separate_value else h
+        if num_atoms > 1:  # the logits' action axis is -2
+            a = by_action(a)
+            return value(h_value)[..., None, :] + a - jnp.mean(a, axis=-2, keepdims=True)
         return _dueling(value(h_value), a)
 
     return [head(x) for x in inputs]
 
 
 def q_head(
-    x: chex.Array, hidden: Sequence[int], dueling: bool, num_actions: int, init: str, separate_value: bool = False
+    x: chex.Array,
+    hidden: Sequence[int],
+    dueling: bool,
+    num_actions: int,
+    init: str,
+    separate_value: bool = False,
+    num_atoms: int = 1,
+    noisy_sigma: float = 0.0,
 ) -> chex.Array:
-    """features (..., F) -> Q (..., num_actions): ``q_heads`` of one input."""
-    return q_heads([x], hidden, dueling, num_actions, init, separate_value)[0]
+    """features (..., F) -> Q (..., num_actions) (or C51's logits): ``q_heads`` of one input."""
+    return q_heads([x], hidden, dueling, num_actions, init, separate_value, num_atoms, noisy_sigma)[0]

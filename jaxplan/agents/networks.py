@@ -10,11 +10,14 @@ from collections.abc import Sequence
 import chex
 import flax.linen as nn
 
+from jaxplan.agents.categorical import categorical_mean, support
 from jaxplan.agents.heads import (
+    NOISE_RNG,
     NUM_ACTIONS,
     PLAIN_DUELING_ENV,
     SMALL_KERNEL_ENTRIES,
     UNROLL_MAX,
+    NoisyDense,
     initializers,
     q_head,
     small_kernels,
@@ -33,6 +36,7 @@ from jaxplan.agents.planners import (
 )
 
 __all__ = [
+    "NOISE_RNG",
     "NUM_ACTIONS",
     "PLAIN_DUELING_ENV",
     "PLANNERS",
@@ -40,6 +44,7 @@ __all__ = [
     "UNROLL_MAX",
     "VIN_CHANNELS",
     "VIN_REFERENCE_ENV",
+    "NoisyDense",
     "QNetwork",
     "QTable",
     "ValueIterationNetwork",
@@ -59,7 +64,11 @@ class QNetwork(nn.Module):
     """obs (..., *obs_shape) -> Q (..., 4), ``obs_rank = len(obs_shape)``.
 
     ``conv`` adds a CNN torso (two 3x3 SAME convolutions, 16 and 32 channels) for (H, W, C)
-    inputs; otherwise the observation is flattened into the MLP.
+    inputs; otherwise the observation is flattened into the MLP. With ``num_atoms`` > 1 the head
+    is C51's over ``num_atoms`` atoms from ``v_min`` to ``v_max``: Q is each action's expected
+    return, or with ``logits`` the logits themselves, (..., 4, num_atoms). With ``noisy_sigma``
+    > 0 the head's dense layers are noisy (``NoisyDense``; noise only where the ``"noise"`` RNG
+    is given to ``apply``).
     """
 
     hidden: Sequence[int] = (64, 64)
@@ -68,6 +77,11 @@ class QNetwork(nn.Module):
     init_scheme: str = "default"  # "default" (lecun) or "tutorial"
     obs_rank: int = 1
     num_actions: int = NUM_ACTIONS
+    num_atoms: int = 1
+    v_min: float = -1.0
+    v_max: float = 1.0
+    noisy_sigma: float = 0.0
+    logits: bool = False
 
     @nn.compact
     def __call__(self, obs: chex.Array) -> chex.Array:
@@ -79,16 +93,30 @@ class QNetwork(nn.Module):
             for features in (16, 32):
                 x = nn.relu(nn.Conv(features, (3, 3), padding="SAME", kernel_init=kernel_init, bias_init=bias_init)(x))
         x = x.reshape((*batch_shape, -1))
-        return q_head(x, self.hidden, self.dueling, self.num_actions, self.init_scheme)
+        out = q_head(
+            x,
+            self.hidden,
+            self.dueling,
+            self.num_actions,
+            self.init_scheme,
+            num_atoms=self.num_atoms,
+            noisy_sigma=self.noisy_sigma,
+        )
+        if self.num_atoms <= 1 or self.logits:
+            return out
+        return categorical_mean(out, support(self.num_atoms, self.v_min, self.v_max))
 
 
-def q_pair(network: nn.Module, params, obs: chex.Array, other: chex.Array) -> tuple[chex.Array, chex.Array]:
+def q_pair(
+    network: nn.Module, params, obs: chex.Array, other: chex.Array, **apply_kwargs
+) -> tuple[chex.Array, chex.Array]:
     """``(Q(obs), Q(other))``, each (..., 4), for ``other`` on the same maps as ``obs`` (a
     transition's next observation): one plan for both where the network plans (the value
-    iteration network's plan ignores the agent), else two calls."""
+    iteration network's plan ignores the agent), else two calls (given the same ``rngs``, both
+    see the same noise)."""
     if isinstance(network, PLANNERS) and not network.every_cell:
-        return network.apply(params, obs, other)
-    return network.apply(params, obs), network.apply(params, other)
+        return network.apply(params, obs, other, **apply_kwargs)
+    return network.apply(params, obs, **apply_kwargs), network.apply(params, other, **apply_kwargs)
 
 
 class QTable(nn.Module):
@@ -102,8 +130,22 @@ class QTable(nn.Module):
         return obs @ table
 
 
-def make_network(network: str, hidden: Sequence[int], dueling: bool, init: str, obs_rank: int = 1) -> nn.Module:
-    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or ``"table"``)."""
+def make_network(
+    network: str,
+    hidden: Sequence[int],
+    dueling: bool,
+    init: str,
+    obs_rank: int = 1,
+    num_atoms: int = 1,
+    v_min: float = -1.0,
+    v_max: float = 1.0,
+    noisy_sigma: float = 0.0,
+) -> nn.Module:
+    """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or
+    ``"table"``); the C51 head (``num_atoms`` > 1) and noisy layers (``noisy_sigma`` > 0) are
+    for the MLP and CNN only."""
+    if (num_atoms > 1 or noisy_sigma > 0) and network not in ("mlp", "cnn"):
+        raise ValueError(f"network: {network!r} has no C51 or noisy head; rule: network mlp or cnn")
     if network == "table":
         return QTable()
     if network == "mvprop":
@@ -111,4 +153,14 @@ def make_network(network: str, hidden: Sequence[int], dueling: bool, init: str, 
     if network == "vin":
         reference = os.environ.get(VIN_REFERENCE_ENV, "") not in ("", "0")
         return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init, reference=reference)
-    return QNetwork(hidden=tuple(hidden), dueling=dueling, conv=network == "cnn", init_scheme=init, obs_rank=obs_rank)
+    return QNetwork(
+        hidden=tuple(hidden),
+        dueling=dueling,
+        conv=network == "cnn",
+        init_scheme=init,
+        obs_rank=obs_rank,
+        num_atoms=num_atoms,
+        v_min=v_min,
+        v_max=v_max,
+        noisy_sigma=noisy_sigma,
+    )

@@ -137,7 +137,8 @@ class GridWorld:
 
 # --------------------------------------------------------------------------- construction
 
-_REWARD_FIELDS = ("reward_goal", "reward_hazard", "reward_step", "reward_bump")
+# The settings of a map's rewards (fields of EnvParams).
+REWARD_FIELDS = ("reward_goal", "reward_hazard", "reward_step", "reward_bump")
 
 
 def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> list[str]:
@@ -151,11 +152,35 @@ def settings_problems(max_steps=100, obs_mode: str | None = None, **rewards) -> 
     if obs_mode is not None and obs_mode not in C.OBS_MODES:
         problems.append(f"obs_mode: {obs_mode!r} is unknown; rule: one of {', '.join(C.OBS_MODES)}")
     for field, value in rewards.items():
-        if field not in _REWARD_FIELDS:
-            problems.append(f"{field}: unknown setting; rule: one of {', '.join(_REWARD_FIELDS)}")
+        if field not in REWARD_FIELDS:
+            problems.append(f"{field}: unknown setting; rule: one of {', '.join(REWARD_FIELDS)}")
         elif isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
             problems.append(f"{field}: {value!r} is not a finite number; rule: rewards are finite floats")
     return problems
+
+
+def value_range(
+    discount: float,
+    reward_goal: float = 1.0,
+    reward_hazard: float = -1.0,
+    reward_step: float = 0.0,
+    reward_bump: float = 0.0,
+) -> tuple[float, float]:
+    """(lowest, highest) discounted return any policy can get from any cell, rewards as in
+    ``make_env_params`` (the paper's by default: (-1, 1) at every discount). A return is k
+    non-terminal steps (``reward_step``, plus ``reward_bump`` on a bump), then maybe one terminal
+    step (``reward_step`` plus the goal's or the hazard's reward); the time limit truncates and
+    bootstraps, so a return may also never end. Its bounds are the terminal step's alone (k = 0)
+    or the endless non-terminal ones' (``r / (1 - discount)``; infinite at ``discount = 1``)."""
+    moves = (reward_step, reward_step + reward_bump)
+    ends = (reward_step + reward_goal, reward_step + reward_hazard)
+
+    def endless(r: float) -> float:
+        if r == 0:
+            return 0.0
+        return r / (1.0 - discount) if discount < 1 else math.copysign(math.inf, r)
+
+    return min(min(ends), endless(min(moves))), max(max(ends), endless(max(moves)))
 
 
 def check_settings(

@@ -101,6 +101,11 @@ WORKLOADS = (
     ("paper-5x5/default/64/n-step-3", "n-step-3", "default", "paper-5x5", 64, 1),
     ("paper-5x5/paper/256/prioritized", "prioritized", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/default/64/prioritized", "prioritized", "default", "paper-5x5", 64, 1),
+    ("paper-5x5/paper/256/c51", "c51", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/default/64/c51", "c51", "default", "paper-5x5", 64, 1),
+    ("paper-5x5/paper/256/noisy", "noisy", "paper", "paper-5x5", 256, 1),
+    ("paper-5x5/default/64/noisy", "noisy", "default", "paper-5x5", 64, 1),
+    ("paper-5x5/default/64/rainbow", "rainbow", "default", "paper-5x5", 64, 1),
     ("buffer/paper/64/x1", "buffer1", "paper", "paper-5x5", 64, 1),
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
@@ -110,7 +115,13 @@ WORKLOADS = (
 # one no trainer runs (the store keeps its entries) and one every trainer runs (they miss).
 EDITED = {"stored-edit-edge": "report/plotting.py", "stored-edit-core": "training/loop.py"}
 # Kinds that train with a component on: the config fields they set (the off rows are ``train``).
-COMPONENT_KINDS = {"n-step-3": {"n_step": 3}, "prioritized": {"prioritized": True}}
+COMPONENT_KINDS = {
+    "n-step-3": {"n_step": 3},
+    "prioritized": {"prioritized": True},
+    "c51": {"distributional": True},
+    "noisy": {"noisy": True},
+    "rainbow": {"n_step": 3, "prioritized": True, "distributional": True, "noisy": True},  # the preset's
+}
 WARM_KINDS = ("cached", "stored", "traced", *EDITED)  # a first process fills a fresh cache; the second is timed
 
 NAME_WIDTH = max(len(w[0]) for w in WORKLOADS)  # characters of the workload column

@@ -46,6 +46,7 @@ import numpy as np
 
 from jaxplan import planning
 from jaxplan.config import Config, HyperParams
+from jaxplan.env.gridworld import REWARD_FIELDS, value_range
 from jaxplan.errors import UsageError
 from jaxplan.training import checkpoint as ckpt
 from jaxplan.training import loop, outcome
@@ -101,6 +102,34 @@ def loop_program(config: Config, what: str, devices: Sequence, rows: int = 0) ->
 
     key = (config.static_key(), what, rows, tuple(d.id for d in devices), repr(options))
     return stored_program(key, build, devices, options)
+
+
+def check_support(config: Config, hparams, env_params) -> None:
+    """With the C51 head (``distributional``), a ``ValueError`` unless its support
+    ``[v_min, v_max]`` covers every lane's discounted returns: the rewards of ``env_params``
+    (``EnvParams`` or a ``MapDistribution``, batched or not) at the discounts of ``hparams``.
+    ``Config`` checks the paper's rewards at its own discount; this checks what a run is given."""
+    if not config.distributional:
+        return
+    rewards = {f: np.asarray(getattr(env_params, f)).ravel() for f in REWARD_FIELDS}
+    lows, highs = [], []
+    for discount in np.unique(np.asarray(hparams.discount)):
+        for values in zip(*rewards.values(), strict=True):
+            lo, hi = value_range(float(discount), **dict(zip(REWARD_FIELDS, map(float, values), strict=True)))
+            lows.append(lo)
+            highs.append(hi)
+    lo, hi = min(lows), max(highs)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(
+            f"discount: 1 with a reward on every step ({rewards}); rule: the C51 support needs bounded"
+            " returns; fix: discount=0.99"
+        )
+    if config.v_min > lo or config.v_max < hi:
+        raise ValueError(
+            f"v_min, v_max: [{config.v_min:g}, {config.v_max:g}] does not cover the discounted returns"
+            f" [{lo:g}, {hi:g}] of this run's rewards and discounts; rule: the C51 support covers the"
+            f" returns; fix: v_min={min(config.v_min, lo):g} v_max={max(config.v_max, hi):g}"
+        )
 
 
 def check_fits(config: Config, seeds: int, devices: int | Sequence | None = None) -> None:
@@ -367,6 +396,7 @@ def train(
     if stop is not None and not isinstance(stop, SolvedStop):
         raise ValueError(f"stop: {stop!r}; rule: a jaxplan.training.outcome.SolvedStop or None")
     check_fits(config, seeds, devices)  # before any folder is made or anything compiles
+    check_support(config, hp, ep)
     if resume and out_dir is None:
         raise ValueError("resume: True without out_dir; rule: resume continues a run folder; fix: pass out_dir")
     inputs = LaneInputs(keys=keys, hparams=hp, env_params=ep)

@@ -7,7 +7,8 @@ Shape of a run (``Config`` fields in brackets)::
     rows scan [num_rows]:                       -> one ``Metrics`` row each  (``row``)
         the row's randomness in one PRNG call (``row_noise``)
         updates scan [log_every / train_freq]:  (``update_cycle``)
-            env steps scan [train_freq] (``act``); one gradient update and target update (``learn``)
+            env steps scan [train_freq] (``act``); one gradient update and target update
+            (``learn``, in ``jaxplan.training.update``)
         [keep_best] the row's network kept if it scores at least the best so far (``keep_better``)
     evaluate_state: the greedy policy handed over (``policy_params``: the last row's, or the kept one)
 
@@ -27,25 +28,16 @@ from typing import Any, cast
 import chex
 import jax
 import jax.numpy as jnp
-import optax
 
 from jaxplan import moved, planning
-from jaxplan.agents.losses import td_error, td_loss
-from jaxplan.agents.networks import NUM_ACTIONS, q_pair
+from jaxplan.agents.networks import NUM_ACTIONS
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import (
-    NStepBatch,
     Replay,
     Transition,
-    importance_weights,
-    n_step_gather,
-    prioritized_slots,
     replay_add,
-    replay_gather,
     replay_init,
-    sample_slots,
-    update_priorities,
 )
 from jaxplan.carry import batched_like
 from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
@@ -58,6 +50,20 @@ from jaxplan.env.types import EnvParams
 from jaxplan.training.lanes import as_typed_key, batch_inputs, default_env_params, seed_keys  # noqa: F401
 from jaxplan.training.parts import Parts, parts  # noqa: F401 (Parts: re-exported)
 from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
+
+# One gradient update (``update``); its pieces keep their ``loop.*`` names (``loop.learn``, ``loop.loss``, ...).
+from jaxplan.training.update import (  # noqa: F401
+    ACT_NOISE,
+    apply_update,
+    batch_loss,
+    gather,
+    learn,
+    loss,
+    lr_scale,
+    noise_rngs,
+    td_errors,
+    total_updates,
+)
 from jaxplan.training.xla import compiler_options  # noqa: F401
 
 Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
@@ -91,7 +97,7 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
     p = parts(config)
     hp, env_params = state.hparams, state.env_params
     eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
-    q = p.network.apply(state.params, state.obs)
+    q = p.network.apply(state.params, state.obs, **noise_rngs(config, state.key, ACT_NOISE, state.env_steps))
     action = epsilon_greedy_uniform(u[:NOISE_PER_STEP] if config.exploring_starts else u, q, eps)
     # Neither env draws randomness in step (a fixed map resets to its start; random maps come
     # from the pool refilled per row), so ``state.key`` is passed for the contract only.
@@ -142,123 +148,6 @@ def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
     index = jnp.argmax(jnp.cumsum(free) > k)
     w = env_params.cells.shape[1]
     return jnp.stack([index // w, index % w]).astype(jnp.int32)
-
-
-def td_errors(
-    config: Config, params, target_params, batch: Transition | NStepBatch, hparams: HyperParams
-) -> chex.Array:
-    """The TD errors (B,) of a batch (B leading) under the DQN or Double DQN target: one-step
-    transitions (discount ``gamma * (1 - terminated)``) or n-step ones (``n_step_gather``: the
-    return and its bootstrap discount). Each ``next_obs`` must be on its ``obs``'s map, as every
-    env transition is (``final_observation`` comes before the auto-reset): a planning network
-    plans that map once for both."""
-    network = parts(config).network
-    q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs)  # (B, 4) each, next_obs on obs's maps
-    q_t_online = jax.lax.stop_gradient(q_t_online)
-    q_t_target = network.apply(target_params, batch.next_obs)  # (B, 4)
-    if isinstance(batch, NStepBatch):
-        discount_t = batch.discount
-    else:
-        discount_t = hparams.discount * (1.0 - batch.terminated.astype(jnp.float32))
-    # The barrier keeps XLA from folding a constant ``double`` (``make_train``'s defaults closed
-    # over): with the select folded away, XLA:CPU fused the ``paper`` trainer into a program
-    # 1.6-1.9x slower (measured at 256 seeds); the values are the same either way.
-    double = jax.lax.optimization_barrier(hparams.double)
-    td = jax.vmap(td_error, in_axes=(0, 0, 0, 0, 0, 0, None))(
-        q_tm1, batch.action, batch.reward, discount_t, q_t_target, q_t_online, double
-    )
-    return td
-
-
-def loss(
-    config: Config,
-    params,
-    target_params,
-    batch: Transition | NStepBatch,
-    hparams: HyperParams,
-    weights: chex.Array | None = None,
-) -> chex.Array:
-    """Mean TD loss of a batch (``td_errors``, then L2 or Huber), each example weighted by
-    ``weights`` (B,) when given (prioritized replay's importance weights)."""
-    return td_loss(td_errors(config, params, target_params, batch, hparams), config.loss, weights)
-
-
-def learn(
-    config: Config, state: TrainState, slots: chex.Array | None = None, slot_uniforms: chex.Array | None = None
-) -> tuple[TrainState, chex.Array]:
-    """One gradient update on the batch at replay ``slots`` (batch_size,), each an
-    ``n_step``-step transition when ``n_step > 1``, then the (periodic, maybe soft) target
-    update. Without ``slots``, a uniform batch is drawn with a key split from ``state.key``.
-    """
-    hp = state.hparams
-    if config.prioritized:
-        return _learn_prioritized(config, state, slot_uniforms)
-    if slots is None:
-        new_key, key = jax.random.split(state.key)
-        state = state.replace(key=new_key)
-        slots = sample_slots(key, state.buffer.size, (config.batch_size,))
-    batch = gather(config, state.buffer, slots, hp)
-    value, grads = jax.value_and_grad(functools.partial(loss, config))(state.params, state.target_params, batch, hp)
-    return apply_update(config, state, grads), value
-
-
-def gather(config: Config, buffer: Replay, slots: chex.Array, hp: HyperParams) -> Transition | NStepBatch:
-    """The batch at replay ``slots`` (B,): one-step transitions, or ``n_step``-step ones."""
-    if config.n_step > 1:
-        return n_step_gather(buffer, slots, config.n_step, hp.discount)
-    return replay_gather(buffer, slots)
-
-
-def _learn_prioritized(config: Config, state: TrainState, u: chex.Array | None) -> tuple[TrainState, chex.Array]:
-    """``learn`` with prioritized replay: the batch drawn by priority from the uniforms ``u``
-    (B,) (drawn from ``state.key`` when None), the loss weighted by the importance weights
-    (their exponent annealed from ``priority_beta`` to 1 over the run's updates), the sampled
-    slots' priorities set from their TD errors."""
-    hp, buffer = state.hparams, state.buffer
-    if u is None:
-        new_key, key = jax.random.split(state.key)
-        state = state.replace(key=new_key)
-        u = jax.random.uniform(key, (config.batch_size,))
-    slots = prioritized_slots(buffer, u)
-    beta = optax.linear_schedule(config.priority_beta, 1.0, total_updates(config))(state.learn_steps)
-    weights = importance_weights(buffer, slots, beta)
-    batch = gather(config, buffer, slots, hp)
-
-    def weighted(params):
-        td = td_errors(config, params, state.target_params, batch, hp)
-        return td_loss(td, config.loss, weights), td
-
-    (value, td), grads = jax.value_and_grad(weighted, has_aux=True)(state.params)
-    state = state.replace(buffer=update_priorities(buffer, slots, td, config.priority_alpha))
-    return apply_update(config, state, grads), value
-
-
-def apply_update(config: Config, state: TrainState, grads) -> TrainState:
-    """The optimizer's step on ``grads`` (the learning rate traced, maybe decayed), then the
-    (periodic, maybe soft) target update."""
-    hp = state.hparams
-    direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
-    lr = hp.lr if config.lr_decay_to == 1.0 else hp.lr * lr_scale(config, state.learn_steps)
-    params = optax.apply_updates(state.params, jax.tree.map(lambda d: -lr * d, direction))
-    learn_steps = state.learn_steps + 1
-    # Every target_period learn steps, move the target toward the online net by tau (optax's
-    # Polyak step; tau = 1 is a hard copy). An explicit select rather than
-    # optax.periodic_update's lax.cond, whose predicate differs per vmapped seed.
-    due = learn_steps % hp.target_period == 0
-    blended = optax.incremental_update(params, state.target_params, hp.tau)
-    target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
-    return state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
-
-
-def lr_scale(config: Config, learn_steps: chex.Array) -> chex.Array:
-    """The learning rate's factor at update ``learn_steps`` (0-based): a cosine from 1 to
-    ``config.lr_decay_to`` over the run's updates (``optax.cosine_decay_schedule``), () float32."""
-    return optax.cosine_decay_schedule(1.0, decay_steps=total_updates(config), alpha=config.lr_decay_to)(learn_steps)
-
-
-def total_updates(config: Config) -> int:
-    """Gradient updates of a full run."""
-    return (config.total_steps - config.learning_starts) // config.train_freq
 
 
 def update_cycle(config: Config, state: TrainState, noise: CycleNoise):

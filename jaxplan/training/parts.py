@@ -39,5 +39,15 @@ def optimizer(config: Config) -> optax.GradientTransformation:
 def parts(config: Config) -> Parts:
     """The network, optimizer and map source of ``config`` (cached: configs are frozen)."""
     obs_shape = observation_shape(config.obs_mode, config.map_shape)
-    network = make_network(config.network, config.hidden, config.dueling, config.init, len(obs_shape))
+    network = make_network(
+        config.network,
+        config.hidden,
+        config.dueling,
+        config.init,
+        len(obs_shape),
+        num_atoms=config.num_atoms if config.distributional else 1,
+        v_min=config.v_min,
+        v_max=config.v_max,
+        noisy_sigma=config.noisy_sigma if config.noisy else 0.0,
+    )
     return Parts(network, optimizer(config), map_source(config), obs_shape)
