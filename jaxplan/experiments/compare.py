@@ -33,6 +33,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +85,7 @@ from jaxplan.report.format import seconds
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_folder, atomic_write
 from jaxplan.training.loggers import ProgressDisplay, folder_loggers
-from jaxplan.training.outcome import divergence_report
+from jaxplan.training.outcome import SolvedStop, divergence_report
 from jaxplan.training.runtime import setup_jax
 from jaxplan.training.xla import compile_events
 
@@ -173,11 +174,24 @@ def run_loggers(logdir: str | None, *names: str) -> list:
 
 
 def run_all(
-    units: list[Unit], seeds: int, seed: int, devices: list, log, logdir=None, full_budget: bool = False
+    units: list[Unit],
+    seeds: int,
+    seed: int,
+    devices: list,
+    log,
+    logdir=None,
+    full_budget: bool = False,
+    stop: Callable[[str, str], SolvedStop | None] | None = None,
 ) -> tuple[dict, list[dict], list[dict]]:
     """Train every unit through the driver, one thread per device, each with its share from
     ``assign`` (a config's seeds stay on one device, in one vmap); runs of the ``STOP_PRESETS``
-    end once solved unless ``full_budget`` (``stop_rule``)."""
+    end once solved unless ``full_budget`` (``stop_rule``). ``stop(name, algorithm)``, when
+    given, is the stop rule of each unit item instead (the ablation's items are (map, variant)).
+    Returns ``({(name, algorithm): host arrays}, call records, compile events)``."""
+
+    def rule(name: str, alg: str) -> SolvedStop | None:
+        return stop(name, alg) if stop is not None else stop_rule(name, alg, full_budget)
+
     lanes = assign(units, len(devices))
     for device, share in zip(devices, lanes, strict=True):
         log(f"{device}: " + ", ".join(u.label for u in share))
@@ -201,7 +215,7 @@ def run_all(
                             seed,
                             devices=[device],
                             loggers=run_loggers(logdir, name, alg),
-                            stop=stop_rule(name, alg, full_budget),
+                            stop=rule(name, alg),
                         )
                         t1 = time.perf_counter()
                         host = _host(res)
