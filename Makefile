@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format docs docs-serve compare sweep suite bench generalize clean
+.PHONY: venv test test-fast lint format docs docs-serve compare ablation sweep suite bench generalize clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,6 +43,9 @@ format: $(STAMP)
 
 compare: $(STAMP)  ## the main job: the paper's comparison
 	$(PY) experiments/compare.py $(ARGS)
+
+ablation: $(STAMP)  ## each component added to DQN and removed from all, on three maps (results/ablation)
+	$(PY) experiments/ablation.py $(ARGS)
 
 sweep: $(STAMP)
 	$(PY) experiments/sweep.py $(ARGS)

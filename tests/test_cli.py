@@ -19,7 +19,7 @@ from jaxplan.config_io import parse_sets
 pytestmark = pytest.mark.xdist_group("checkpoint")
 
 REPO = Path(__file__).resolve().parents[1]
-COMMANDS = ["train", "evaluate", "presets", "compare", "sweep", "generalize", "bench", "render", "view"]
+COMMANDS = ["train", "evaluate", "presets", "compare", "ablation", "sweep", "generalize", "bench", "render", "view"]
 TINY = TINY_PAPER_ARGS
 
 
@@ -222,7 +222,7 @@ def test_train_then_evaluate_end_to_end(tmp_path, capsys):
 # --------------------------------------------------------------------------- experiments in process
 
 
-@pytest.mark.parametrize("command", ["compare", "sweep", "generalize", "bench"])
+@pytest.mark.parametrize("command", ["compare", "ablation", "sweep", "generalize", "bench"])
 def test_experiment_commands_run_in_process_with_the_remaining_args(command, monkeypatch):
     import importlib
 

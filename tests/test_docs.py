@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from jaxplan import cli
-from jaxplan.experiments import bench, compare, generalize_setup, sweep_spec
+from jaxplan.experiments import ablation, ablation_plan, bench, compare, generalize_setup, sweep_spec
 from jaxplan.training import distributed, driver
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,6 +68,8 @@ def _make(target: str, args: list[str]) -> None:
     assert re.search(rf"^{re.escape(target)}:", makefile, re.M), f"make {target}: no such target"
     if target == "compare":
         compare.build_configs(compare.build_parser().parse_args(args))
+    elif target == "ablation":
+        ablation_plan.build_plan(ablation.build_parser().parse_args(args))
     elif target == "sweep":
         sweep_spec.parse_args(args)
     elif target == "suite":

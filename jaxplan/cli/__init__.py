@@ -10,6 +10,7 @@ Examples::
     jaxplan train --resume --out runs/dqn          # continue (or re-summarise) a run
     jaxplan evaluate runs/dqn --map tutorial-4x4   # needs a map of the model's shape
     jaxplan compare --quick                        # the paper comparison, in this process
+    jaxplan ablation --quick                       # which component helps, in this process
     jaxplan presets
 
 Errors in what was asked for (an unknown ``--set`` key, a value of the wrong type, a value
@@ -67,6 +68,7 @@ def _experiment(name: str):
 
 EXPERIMENTS = {
     "compare": "the paper comparison (DQN vs the improved DQN), as make compare",
+    "ablation": "each DQN component added to DQN and removed from all, as make ablation",
     "sweep": "a multi-seed sweep over algorithms x maps x settings, as make sweep",
     "generalize": "one agent on random maps, scored on held-out maps, as make generalize",
     "bench": "the benchmark, as make bench",

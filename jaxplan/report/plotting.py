@@ -38,6 +38,7 @@ FIGSIZES: dict[str, tuple[float, float]] = {  # inches (width, height)
     "q_estimate": (11.0, 4.5),
     "bias": (11.0, 4.5),
     "success": (11.0, 4.5),
+    "ablation": (14.0, 6.5),  # report.ablation_figure
 }
 BAND_BOOT = 500  # bootstrap resamples per point of a band
 
