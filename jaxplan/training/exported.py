@@ -100,6 +100,10 @@ def store() -> Path | None:
 
 
 PACKAGE = Path(__file__).resolve().parents[1]  # the jaxplan package folder
+# ``ast.parse`` in two threads at once can fail on CPython 3.11 with "SystemError: AST
+# constructor recursion depth mismatch" (python/cpython#106905); the experiments' worker
+# threads (one per CPU device) build programs side by side, so the parses take turns.
+_AST_LOCK = threading.Lock()
 
 
 def _module_file(name: str) -> Path | None:
@@ -127,7 +131,9 @@ def imported_modules(name: str) -> frozenset[str]:
         parts = mod.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]
         package = parts if path.name == "__init__.py" else parts[:-1]
-        for node in ast.walk(ast.parse(path.read_bytes())):
+        with _AST_LOCK:
+            tree = ast.parse(path.read_bytes())
+        for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom):
                 base = node.module or ""
                 if node.level:  # relative: from the package ``level - 1`` above this one
