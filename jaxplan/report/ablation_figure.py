@@ -60,7 +60,7 @@ def figure_ablation(path: str | Path, doc: dict) -> str:
                 filled = entry["verdict"] in ("helps", "hurts")
                 ax.errorbar(
                     v,
-                    y + offsets[k],
+                    y - offsets[k],  # the first map on top
                     xerr=[[v - lo], [hi - v]],
                     fmt="o",
                     color=color,
