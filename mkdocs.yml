@@ -17,6 +17,7 @@ nav:
   - Results:
       - results/index.md
       - The paper comparison (2026-12-22): results/2026-12-22-compare.md
+      - The ablation (2026-12-22): results/2026-12-22-ablation.md
       - Quick to trust (2026-12-22): results/2026-12-22-quick-to-trust.md
       - The components' cost (2026-12-22): results/2026-12-22-components.md
       - Generalization (2026-12-18): results/2026-12-18-generalize.md
