@@ -76,9 +76,11 @@ def test_each_component_is_read_added_to_dqn_and_removed_from_all():
 
 def test_settings_turn_the_flags_into_the_algorithm_and_the_rest_off_at_the_defaults():
     table = plan_.COMPONENTS
-    assert plan_.settings(frozenset(), table) == ("dqn", {"n_step": 1, "prioritized": False})
-    assert plan_.settings(frozenset({"double", "n_step"}), table) == ("double", {"n_step": 3, "prioritized": False})
-    assert plan_.settings(frozenset(table), table) == ("double_dueling", {"n_step": 3, "prioritized": True})
+    off = {"n_step": 1, "prioritized": False, "distributional": False, "noisy": False}
+    assert plan_.settings(frozenset(), table) == ("dqn", off)
+    assert plan_.settings(frozenset({"double", "n_step"}), table) == ("double", {**off, "n_step": 3})
+    on = {"n_step": 3, "prioritized": True, "distributional": True, "noisy": True}
+    assert plan_.settings(frozenset(table), table) == ("double_dueling", on)
     assert plan_.table_problems(table) == []
 
 

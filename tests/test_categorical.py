@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 import rlax
 
-from jaxplan.agents.categorical import categorical_mean, categorical_projection, categorical_q_td, support
+from jaxplan.agents.categorical import (
+    categorical_mean,
+    categorical_projection,
+    categorical_q_td,
+    shifted_projection,
+    support,
+)
 from jaxplan.agents.networks import make_network
 
 Z3 = np.array([-1.0, 0.0, 1.0], np.float32)  # three atoms, one apart
@@ -107,3 +113,18 @@ def test_the_categorical_head_gives_logits_and_their_expected_q(dueling):
         value = h @ inner["value"]["kernel"] + inner["value"]["bias"]  # (3, 5)
         adv = (h @ inner["advantage"]["kernel"] + inner["advantage"]["bias"]).reshape(3, 4, 5)
         np.testing.assert_allclose(logits, value[:, None] + adv - adv.mean(1, keepdims=True), atol=1e-5)
+
+
+@pytest.mark.parametrize("atoms, v_min, v_max", [(3, -1.0, 1.0), (51, -1.0, 1.0), (11, -10.0, 10.0), (101, -1.0, 1.0)])
+def test_the_shifted_projection_equals_the_general_one(atoms, v_min, v_max):
+    """The scatter-add projection of ``r + discount * z`` (the one the loss uses) against the N x N
+    weights: returns inside and outside the support, on an atom, discounts 0, tiny, 0.9 and 1."""
+    z = support(atoms, v_min, v_max)
+    rng = np.random.default_rng(atoms)
+    cases = [(float(z[k]), d) for k in (0, atoms // 2, atoms - 1) for d in (0.0, 0.9)]
+    cases += [(rng.uniform(2 * v_min, 2 * v_max), d) for d in (0.0, 1e-5, 0.3, 0.9, 1.0) for _ in range(8)]
+    for r, d in cases:
+        p = jax.nn.softmax(jnp.asarray(rng.normal(size=atoms) * 3, jnp.float32))
+        general = categorical_projection(r + d * z, p, z)
+        shifted = shifted_projection(jnp.float32(r), jnp.float32(d), p, z)
+        np.testing.assert_allclose(shifted, general, atol=2e-5, err_msg=f"r={r}, discount={d}")

@@ -18,10 +18,28 @@ def categorical_projection(z_t: chex.Array, p_t: chex.Array, z: chex.Array) -> c
     Each mass goes to its two neighbouring atoms in proportion to closeness, after clipping to
     ``[z[0], z[-1]]`` (the same as rlax's L2 projection on an even support)."""
     chex.assert_rank([z_t, p_t, z], 1)
-    delta = z[1] - z[0]
+    delta = (z[-1] - z[0]) / (z.shape[0] - 1)
     clipped = jnp.clip(z_t, z[0], z[-1])
     closeness = jnp.clip(1.0 - jnp.abs(clipped[None, :] - z[:, None]) / delta, 0.0, 1.0)  # (N, K)
     return closeness @ p_t
+
+
+def shifted_projection(r: chex.Array, discount: chex.Array, p: chex.Array, z: chex.Array) -> chex.Array:
+    """``categorical_projection(r + discount * z, p, z)`` without its N x N weights, as in
+    Bellemare et al.'s Algorithm 1: r, discount () (discount >= 0), p (N,) on the evenly spaced
+    support z (N,) -> (N,) (equal up to float rounding).
+
+    In atom units a shifted atom is ``b_j = clip((r + discount z_j - z_0) / delta, 0, N - 1)``;
+    it adds ``p_j (1 - f_j)`` to atom ``floor(b_j)`` and ``p_j f_j`` to the next one, ``f_j`` being
+    ``b_j``'s fraction: two scatter-adds of N. (The ``paper`` preset's C51 trainer at 256 seeds
+    spent most of its time in the N x N weights; measured in docs/results.)"""
+    chex.assert_rank([r, discount, p, z], [0, 0, 1, 1])
+    n = z.shape[0]
+    b = jnp.clip((r + discount * z - z[0]) / ((z[-1] - z[0]) / (n - 1)), 0.0, n - 1.0)
+    low = jnp.floor(b)
+    frac = b - low
+    index = low.astype(jnp.int32)
+    return jnp.zeros((n + 1,), p.dtype).at[index].add(p * (1.0 - frac)).at[index + 1].add(p * frac)[:n]
 
 
 def categorical_q_td(
@@ -39,7 +57,7 @@ def categorical_q_td(
     (N,); the selector (A,) is the target net's own Q for C51, the online net's for Double."""
     chex.assert_rank([logits_tm1, a_tm1, r_t, discount_t, logits_t, q_t_selector, z], [2, 0, 0, 0, 2, 1, 1])
     p_t = jax.nn.softmax(logits_t[jnp.argmax(q_t_selector)])
-    target = jax.lax.stop_gradient(categorical_projection(r_t + discount_t * z, p_t, z))
+    target = jax.lax.stop_gradient(shifted_projection(r_t, discount_t, p_t, z))
     return -jnp.sum(target * jax.nn.log_softmax(logits_tm1[a_tm1]))
 
 

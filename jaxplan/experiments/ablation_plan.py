@@ -34,6 +34,8 @@ COMPONENTS: dict[str, dict[str, Any]] = {
     "dueling": {"dueling": True},  # the Dueling head (an algorithm flag, static)
     "n_step": {"n_step": 3},  # 3-step returns (off: the one-step target)
     "prioritized": {"prioritized": True},  # proportional prioritized replay (off: uniform)
+    "c51": {"distributional": True},  # the C51 head, 51 atoms on [-1, 1] (off: one Q per action)
+    "noisy": {"noisy": True},  # factorised noisy layers in the head (off: plain dense layers)
 }
 ALGORITHM_FLAGS = ("double", "dueling")  # spelled by Config.algorithm, not fields of their own
 BASELINE, FULL = "dqn", "all"  # the labels of no component and of every component
