@@ -136,6 +136,7 @@ def test_combined_verdict_over_the_readings():
     assert report.combine(["helps", "inconclusive"]) == "helps"
     assert report.combine(["hurts", "negligible"]) == "hurts"
     assert report.combine(["helps", "hurts"]) == "mixed"
+    assert report.combine(["helps", "mixed", "negligible"]) == "mixed"  # the overall over statistics
     assert report.combine(["negligible", "no difference"]) == "negligible"
     assert report.combine(["inconclusive", "negligible"]) == "inconclusive"
 

@@ -1,8 +1,8 @@
 """``make ablation``: which improvement of DQN helps path planning? Each component of
 ``ablation_plan.COMPONENTS`` (the Double target, the Dueling head, n-step returns, prioritized
 replay, the C51 head, noisy layers) added to DQN alone and removed from the combination of all,
-on the paper's map and the map suite's first 8x8 and 12x12 maps, 16 seeds per variant and map, under the ``default``
-preset (each map's own budget). Writes into ``--out`` (default ``results/ablation``):
+on the paper's map and the map suite's first 8x8 and 12x12 maps, 16 seeds per variant and map,
+under the ``default`` preset (each map's own budget). Writes into ``--out`` (default ``results/ablation``):
 
 - ``summary.md``: a verdict per component and statistic (steps to the first optimal path,
   optimal from every free cell, peak and final bias against V*), per map every variant's

@@ -21,7 +21,8 @@ the worse side, *inconclusive* when it holds 0; *no difference* when both sample
 the same constant. A component's verdict on a statistic over maps and readings (``combine``):
 helps when some reading helps and none hurts, hurts the other way round, mixed with both,
 no difference when every reading is, negligible when every reading is negligible or no
-difference, else inconclusive.
+difference, else inconclusive. The overall verdict combines the four statistics' verdicts the
+same way, a mixed one counting as both (so the overall is mixed).
 """
 
 from __future__ import annotations
@@ -139,8 +140,10 @@ def effect_record(
 
 
 def combine(verdicts: list[str]) -> str:
-    """A component's verdict on one statistic over its readings, by the rule in the module docstring."""
-    helps, hurts = "helps" in verdicts, "hurts" in verdicts
+    """A component's verdict on one statistic over its readings, by the rule in the module docstring
+    (a ``mixed`` among them, as when the four statistics are combined, counts as both)."""
+    helps = "helps" in verdicts or "mixed" in verdicts
+    hurts = "hurts" in verdicts or "mixed" in verdicts
     if helps and hurts:
         return "mixed"
     if helps or hurts:
@@ -311,7 +314,7 @@ def _method_lines(doc: dict, stop: dict | None) -> list[str]:
         "- Verdict of a component on a statistic, over maps and both readings: *helps* when some reading helps and"
         " none hurts, *hurts* the other way round, *mixed* with both, *no difference* when every reading is,"
         " *negligible* when every reading is negligible or no difference, else *inconclusive*; *overall* combines"
-        " the four statistics' verdicts the same way.",
+        " the four statistics' verdicts the same way (a *mixed* statistic counts as both: the overall is *mixed*).",
         f"- No correction for multiple comparisons: {tested} intervals are read here, so about"
         f" {max(1, round(0.05 * tested))} of them may exclude 0 by chance alone; a verdict that rests on one reading"
         " is weak.",
