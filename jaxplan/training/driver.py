@@ -121,8 +121,8 @@ def check_support(config: Config, hparams, env_params) -> None:
     lo, hi = min(lows), max(highs)
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ValueError(
-            f"discount: 1 with a reward on every step ({rewards}); rule: the C51 support needs bounded"
-            " returns; fix: discount=0.99"
+            "discount: 1 with a reward on every step (reward_step or reward_bump not 0); rule: the C51"
+            " support needs bounded returns; fix: discount=0.99"
         )
     if config.v_min > lo or config.v_max < hi:
         raise ValueError(
