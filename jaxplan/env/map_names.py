@@ -11,7 +11,8 @@ a file path (``my-map.txt``)           the ASCII map it holds (``maps.read_map_s
                                        (sweeps; ``P``: each cell's wall / hazard probability)
 =====================================  ==============================================================
 
-``Config.map`` takes the first five and the two ``random`` forms; a sweep's maps axis takes
+``Config.map`` takes presets, ASCII text, files (from the command line or a config file) and the
+two ``random`` forms, not suite names (pass a suite map's ASCII); a sweep's maps axis takes
 presets, files, the suite (plus ``suite`` and ``suite-NxN`` for groups) and ``seeded-HxW``.
 Each parser here returns None for a name of another form and raises one ``ValueError`` ("map:
 name; rule; fix") for a name of its form that breaks a rule.
