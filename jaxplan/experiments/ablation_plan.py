@@ -22,7 +22,7 @@ from typing import Any
 
 from jaxplan.config import Config, field_names
 from jaxplan.errors import UsageError, one_line
-from jaxplan.experiments.compare_plan import LOG_EVERY, QUICK_LOG_EVERY, QUICK_ROWS, fit_steps, stop_rule
+from jaxplan.experiments.compare_plan import LOG_EVERY, QUICK_LOG_EVERY, fit_steps, stop_rule, target_steps
 from jaxplan.experiments.sweep_spec import MapSpec, parse_map
 from jaxplan.presets import PRESETS, preset
 from jaxplan.training.outcome import SolvedStop
@@ -234,13 +234,7 @@ def build_plan(args, table: Mapping[str, Mapping[str, Any]] = COMPONENTS) -> Pla
             alg, fields = settings(on, table)  # every component of the table off but those on
             try:
                 cfg = preset(alg, args.preset, map=map_field, **fields)
-                if args.steps is not None:
-                    target = args.steps
-                elif args.quick:
-                    target = cfg.learning_starts + QUICK_ROWS * every
-                else:
-                    target = cfg.total_steps
-                cfg, note = fit_steps(cfg, target, every, who)
+                cfg, note = fit_steps(cfg, target_steps(cfg, args.steps, args.quick, every), every, who)
             except UsageError:
                 raise
             except ValueError as e:

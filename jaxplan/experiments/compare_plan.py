@@ -35,6 +35,16 @@ DUELING_COST = 1.3
 # --------------------------------------------------------------------------- configs
 
 
+def target_steps(config, steps: int | None, quick: bool, log_every: int) -> int:
+    """The env steps a run of ``config`` aims at: ``steps`` when given (``--steps``), else
+    ``QUICK_ROWS`` rows after the prefill with ``quick``, else the config's own budget."""
+    if steps is not None:
+        return steps
+    if quick:
+        return config.learning_starts + QUICK_ROWS * log_every
+    return config.total_steps
+
+
 def fit_steps(config, steps: int, log_every: int, who: str):
     """``config`` with ``log_every`` and ``total_steps`` near ``steps``, kept valid: ``total_steps -
     learning_starts`` rounded to a positive multiple of ``log_every``. Returns (config, note or None)."""
@@ -75,13 +85,7 @@ def build_configs(args) -> tuple[dict[str, dict[str, Any]], list[str]]:
                         f"--map: {args.map!r} draws a random map per episode; rule: the paper comparison needs one"
                         " fixed map (for its V*, BFS path and figures); fix: a preset such as paper-5x5 or an ASCII map"
                     )
-                if args.steps is not None:
-                    target = args.steps
-                elif args.quick:
-                    target = cfg.learning_starts + QUICK_ROWS * every
-                else:
-                    target = cfg.total_steps
-                cfg, note = fit_steps(cfg, target, every, who)
+                cfg, note = fit_steps(cfg, target_steps(cfg, args.steps, args.quick, every), every, who)
                 if note:
                     notes.append(note)
             except UsageError:
