@@ -50,21 +50,25 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
 
 @pytest.mark.slow
 def test_bench_pure_path_and_warm_cache_workloads(tmp_path):
-    """The README's pure ``make_train`` path and a compile from a warm persistent cache run, the
-    warm compile skips most of XLA's work, with the traced programs stored too most of the
-    tracing as well, and with their executables (what the entry points do) the lowering too."""
-    only = ["paper-5x5/paper/256/pure", "paper-5x5/paper/256/cache-warm"]
+    """The README's pure ``make_train`` path and a compile from a warm persistent cache run: the
+    warm compile loads XLA's executable from the cache, the store's traced program skips the
+    trace, and its stored executable (what the entry points do) skips the lowering and XLA.
+    Read from what each process did (``origin``, XLA's compiles and cache hits), not timed."""
+    names = ["pure", "cache-warm", "cache-warm-stored", "cache-warm-traced"]
+    only = [f"paper-5x5/paper/256/{n}$" for n in names]
     cmd = [sys.executable, str(SCRIPT), "--steps", "600", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = {r["name"]: r for r in json.loads((tmp_path / "bench.json").read_text())["workloads"]}
-    assert rows["paper-5x5/paper/256/pure"]["steps_per_s"] > 0
-    warm = rows["paper-5x5/paper/256/cache-warm"]
-    assert warm["xla_s"] < rows["paper-5x5/paper/256/pure"]["xla_s"] / 2
-    stored = rows["paper-5x5/paper/256/cache-warm-stored"]  # matched by the cache-warm prefix
-    assert stored["trace_s"] < warm["trace_s"] / 2 and stored["xla_s"] < rows["paper-5x5/paper/256/pure"]["xla_s"] / 2
-    traced = rows["paper-5x5/paper/256/cache-warm-traced"]  # the store without executables
-    assert traced["trace_s"] < warm["trace_s"] / 2 and stored["trace_s"] < traced["trace_s"]
+    rows = {r["name"].rsplit("/", 1)[1]: r for r in json.loads((tmp_path / "bench.json").read_text())["workloads"]}
+    assert sorted(rows) == sorted(names)
+    assert rows["pure"]["steps_per_s"] > 0
+    seen = {n: (r["origin"], r["xla_compiles"] > 0, r["xla_cache_hits"] > 0) for n, r in rows.items()}
+    assert seen == {
+        "pure": ("traced", True, False),  # no persistent cache: traced and compiled
+        "cache-warm": ("traced", False, True),  # traced again, XLA's executable from the cache
+        "cache-warm-traced": ("entry", False, True),  # the stored trace, XLA's executable from the cache
+        "cache-warm-stored": ("executable", False, False),  # the stored executable: neither
+    }
 
 
 # --------------------------------------------------------------------------- the NumPy baseline

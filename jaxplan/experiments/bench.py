@@ -45,7 +45,7 @@ from jaxplan.training.driver import loop_program
 from jaxplan.training.exported import NO_EXECUTABLES_ENV, PACKAGE
 from jaxplan.training.files import atomic_write
 from jaxplan.training.runtime import default_device_count, use_compilation_cache, use_cpu_devices
-from jaxplan.training.xla import XLA_DEFAULTS_ENV, compiler_options
+from jaxplan.training.xla import XLA_DEFAULTS_ENV, compile_events, compiler_options
 
 THREEFRY = "threefry2x32"  # JAX's default PRNG implementation
 AUTO = 0  # the device count of the entry points' default (``runtime.default_device_count()``)
@@ -299,10 +299,13 @@ def run_one(
         args = (hp, ep)
     keys = lanes.seed_keys(0, seeds)
     t_start = time.perf_counter()
-    lowered = fn.lower(keys, *args)
-    t_lowered = time.perf_counter()
-    compiled = lowered.compile()
-    t_compiled = time.perf_counter()
+    with compile_events() as events:
+        lowered = fn.lower(keys, *args)
+        t_lowered = time.perf_counter()
+        compiled = lowered.compile()
+        t_compiled = time.perf_counter()
+    entry = getattr(lowered, "entry", None)  # training.exported's, with the store on
+    hits = sum(e["kind"] == "cache_hit" for e in events)
     run_s = median_seconds(lambda r: functools.partial(compiled, lanes.seed_keys(r + 1, seeds), *args), repeats)
     updates = seeds * config.num_rows * config.updates_per_row
     return dict(
@@ -314,6 +317,12 @@ def run_one(
         updates=updates,
         useful_flops=useful_flops_per_step(config),
         devices_used=len(mesh),
+        # Where the program came from (a stored executable or traced entry, else traced here)
+        # and what XLA did: programs compiled, and loaded from its persistent cache (a lookup
+        # that hits is a "compile" event too).
+        origin=entry.origin if entry is not None else "traced",
+        xla_compiles=sum(e["kind"] == "compile" for e in events) - hits,
+        xla_cache_hits=hits,
     )
 
 

@@ -221,9 +221,14 @@ class _Entry:
     loaded from the store), and how to place its inputs and rebuild its outputs.
 
     Exactly one of ``jitted`` (a ``jax.jit`` of the exported program: flat leaves -> flat
-    output leaves) and ``blob`` (a stored executable, loaded on first use) is set."""
+    output leaves) and ``blob`` (a stored executable, loaded on first use) is set. ``origin``
+    says where the program came from: ``"executable"`` (a stored executable), ``"entry"`` (a
+    stored traced program) or ``"traced"`` (traced in this process)."""
 
-    def __init__(self, out_tree, in_shardings, devices, exe_path: Path, exe_text: str, jitted=None, blob=None):
+    def __init__(
+        self, out_tree, in_shardings, devices, exe_path: Path, exe_text: str, jitted=None, blob=None, origin="traced"
+    ):
+        self.origin = origin
         self.out_tree = out_tree  # the outputs' PyTreeDef
         self.in_shardings = in_shardings  # the shardings to put the leaves in first (several devices)
         self.devices, self.exe_path, self.exe_text = devices, exe_path, exe_text
@@ -380,10 +385,11 @@ class ExportedProgram:
                 if stored_text != exe_text:
                     raise ValueError("its key text differs from this program's (a hash collision?)")
                 out_tree = jax.tree.structure(skeleton)
-                return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, blob=blob)
+                return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, blob=blob, origin="executable")
             except Exception as e:  # noqa: BLE001 -- any unreadable executable is compiled again and replaced
                 warnings.warn(f"compiled program {exe_path}: unreadable ({e}); compiling it again", stacklevel=3)
         exported, out_tree = self._read(folder, text)
+        origin = "entry" if exported is not None else "traced"
         if exported is None:
             exported, out_tree = self._export(leaves, in_tree)
             skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
@@ -399,7 +405,7 @@ class ExportedProgram:
 
         call.__name__ = call.__qualname__ = exported.fun_name  # compile logs and accounting name the program
         jitted = jax.jit(call, compiler_options=self.compiler_options)
-        return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, jitted=jitted)
+        return _Entry(out_tree, in_shardings, self.devices, exe_path, exe_text, jitted=jitted, origin=origin)
 
     @staticmethod
     def _path(folder: Path, text: str) -> Path:

@@ -107,7 +107,8 @@ def _on_event(event: str, **kw) -> None:
 @contextlib.contextmanager
 def compile_events() -> Iterator[list[dict]]:
     """The XLA compiles (``{"fun", "seconds", "kind": "compile"}``) and persistent-cache hits
-    (``kind: "cache_hit"``) of this thread inside the block, from ``jax.monitoring``."""
+    (``kind: "cache_hit"``) of this thread inside the block, from ``jax.monitoring``. A lookup
+    that hits the cache is a ``compile`` event too (JAX times the lookup as the compile)."""
     global _LISTENING
     if not _LISTENING:
         jax.monitoring.register_event_duration_secs_listener(_on_duration)
