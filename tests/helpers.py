@@ -32,10 +32,11 @@ FIXED_MAP_NAN = ("fresh_maps",)  # random-map statistics, nan by design on a fix
 
 # JAX's persistent compilation cache of the test session: the test processes (both xdist
 # workers) and their child processes share it, so a program compiled once in the run is loaded
-# wherever it comes again. It lives in the checkout (cold on a fresh clone, as in CI); programs
-# that compile in less than TEST_CACHE_MIN_COMPILE_S (eager ops) are not kept.
+# wherever it comes again. It lives in the checkout (cold on a fresh clone, as in CI). Eager
+# ops' tiny programs are kept too (TEST_CACHE_MIN_COMPILE_S 0): the two workers compile many of
+# the same, and a lookup costs less than a compile (docs/decisions.md, "The test session's cache").
 TEST_CACHE = REPO / ".pytest_cache" / "jaxplan-xla"
-TEST_CACHE_MIN_COMPILE_S = 0.5
+TEST_CACHE_MIN_COMPILE_S = 0
 # The entry points' defaults (one CPU device per core, the persistent cache in ~/.cache) would
 # make results depend on the machine's cores; the tests pin one device unless they ask for more
 # (XLA_FLAGS, ``jax_num_cpu_devices``), and keep compiles in the cache above.

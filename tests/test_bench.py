@@ -16,16 +16,15 @@ SCRIPT = REPO / "experiments" / "bench.py"
 
 @pytest.mark.slow
 def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_path):
-    only = ["baseline/", "env-only/1", "paper-5x5/paper/1$", "gemm/", "paper-5x5/paper-h64"]
+    only = ["baseline/", "env-only/1$", "paper-5x5/paper/1$", "gemm/", "paper-5x5/paper-h64"]
     cmd = [sys.executable, str(SCRIPT), "--steps", "1200", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "bench.json").read_text())
     rows = {r["name"]: r for r in report["workloads"]}
     names = {"baseline/python-loop/1", "baseline/numpy-loop/1", "env-only/1", "paper-5x5/paper/1", "gemm/fp32/1"}
-    assert names <= set(rows)  # --only takes prefixes (env-only/1 also runs env-only/1024)
-    # ... and with a trailing $ only the workload named: paper/1, not paper/16 or paper/1024.
-    assert "env-only/1024" in rows and [n for n in rows if n.startswith("paper-5x5/paper/1")] == ["paper-5x5/paper/1"]
+    h64 = {"paper-5x5/paper-h64/64", "paper-5x5/paper-h64/64/auto"}
+    assert set(rows) == names | h64  # what --only chose (test_only_takes_prefixes_or_whole_names)
     loop_rate, numpy_rate = (rows[f"baseline/{k}-loop/1"]["steps_per_s"] for k in ("python", "numpy"))
     for r in rows.values():
         assert r["peak_rss_mb"] > 0
@@ -46,6 +45,20 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
     assert rows["baseline/numpy-loop/1"]["updates"] == (1200 - 200) // 5
     assert rows["paper-5x5/paper-h64/64/auto"]["devices_used"] == default_device_count()  # the entry points'
     assert list(tmp_path.iterdir()) == [tmp_path / "bench.json"]  # no temporary left behind
+
+
+def test_only_takes_prefixes_or_whole_names():
+    """``--only``: a prefix chooses every workload it starts (``env-only/1`` also ``env-only/1024``),
+    a trailing ``$`` the one workload named (``paper/1``, not ``paper/16`` or ``paper/1024``)."""
+    from jaxplan.experiments import bench
+
+    def names(*only):
+        return [w[0] for w in bench.chosen_workloads(list(only))]
+
+    assert names("env-only/1") == ["env-only/1", "env-only/1024", "env-only/1024/2dev"]
+    assert names("env-only/1$", "paper-5x5/paper/1$") == ["paper-5x5/paper/1", "env-only/1"]  # the table's order
+    assert names() == names(*[]) == [w[0] for w in bench.WORKLOADS]
+    assert names("no-such-row") == []
 
 
 @pytest.mark.slow

@@ -112,7 +112,9 @@ def _leak_report(cfg, train_maps, ts):
 def test_heldout_maps_never_appear_in_training(shape):
     """The held-out set is seeded; its maps use only reserved (start, goal) pairs, training maps
     (the trainer's own generator) never do, and none of 20,000 training maps is a held-out map.
-    Also at the larger sizes that ``--eval-sizes`` scores (and that a 16x16 run trains on)."""
+    Also at the larger sizes that ``--eval-sizes`` scores (and that a 16x16 run trains on), with
+    4,000 training maps there: the reserved pairs already make the sets disjoint, the count
+    only samples it, and drawing 24x24 maps is most of this test's time."""
     ts = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
     again = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS)
     other = H.make_test_set(shape, 1000, S.DEFAULT_WALLS, S.DEFAULT_HAZARDS, seed=H.TEST_SEED + 1)
@@ -123,7 +125,8 @@ def test_heldout_maps_never_appear_in_training(shape):
     assert (ts.bfs >= 1).all()
 
     cfg = S.training_config("dqn", shape, S.Settings(sizes=(shape,), steps=6_000, rows=5))
-    train_maps = H.draw_training_maps(cfg, S.training_distribution(cfg), 20_000, seed=3)
+    drawn = 20_000 if max(shape) <= 8 else 4_000
+    train_maps = H.draw_training_maps(cfg, S.training_distribution(cfg), drawn, seed=3)
     tr_cells, tr_start, tr_goal = (np.asarray(x) for x in (train_maps.cells, train_maps.start, train_maps.goal))
     assert _reserved_numpy(shape, ts.start, ts.goal).all()
     assert not _reserved_numpy(shape, tr_start, tr_goal).any()
@@ -133,7 +136,7 @@ def test_heldout_maps_never_appear_in_training(shape):
     assert abs((ts.cells == 1).mean() - (tr_cells == 1).mean()) < 0.02
 
     leak = _leak_report(cfg, train_maps, ts)
-    assert leak["coinciding_maps"] == 0 and leak["train_maps_drawn"] == 20_000
+    assert leak["coinciding_maps"] == 0 and leak["train_maps_drawn"] == drawn
     assert leak["test_pairs_reserved"] == 1.0 and leak["train_pairs_reserved"] == 0.0
 
 
