@@ -26,6 +26,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxplan.config_checks import (
+    MAX_COUNT,
+    is_count,
+    pqn_problems,
+    pqn_schedule_problems,
+    schedule_problems,
+)
 from jaxplan.env import check_settings
 from jaxplan.env.gridworld import settings_problems, value_range
 from jaxplan.env.maps import format_problems
@@ -59,9 +66,6 @@ LOSSES = ("mse", "huber")
 OPTIMIZERS = ("adam", "rmsprop", "sgd")
 INITS = ("default", "tutorial")
 
-# The largest count a run may have (env steps, buffer slots, widths, ...): the compiled program
-# counts in int32.
-MAX_COUNT = 2**31 - 1
 MAX_N_STEP = 1000  # the longest n-step return (each update gathers batch_size x n_step steps)
 MAX_ATOMS = 1001  # the C51 head's most atoms (each update projects batch_size x num_atoms^2 weights)
 # Networks with the C51 head and noisy layers (the planning networks' readouts have neither yet).
@@ -131,6 +135,15 @@ class Config:
     v_max: float = 1.0  # C51: the support's highest return
     noisy: bool = False  # factorised Gaussian noisy layers in the head (Fortunato et al., 2018)
     noisy_sigma: float = 0.5  # noisy layers: sigma0 (the noise scale at init is sigma0 / sqrt(fan in))
+    # PQN (Gallici et al., 2025): no replay buffer, no target network; Q(lambda) returns over
+    # rollouts of num_envs envs, then epochs x minibatches gradient updates on each rollout.
+    pqn: bool = False
+    num_envs: int = 1  # envs per seed, stepped together (PQN only; the replay learners step one)
+    rollout_steps: int = 10  # PQN: env steps of each env per rollout
+    epochs: int = 4  # PQN: passes over each rollout
+    minibatches: int = 4  # PQN: gradient updates per pass, each on an equal share of the rollout
+    q_lambda: float = 0.65  # PQN: lambda of the Q(lambda) returns (0: one-step targets)
+    layer_norm: bool = False  # LayerNorm before each hidden layer's ReLU (PQN's network; mlp and cnn)
 
     # Config fields that are traced (``HyperParams``' fields less ``double``).
     TRACED = tuple(f.name for f in dataclasses.fields(HyperParams) if f.name != "double")
@@ -155,8 +168,9 @@ class Config:
         p = [rule.message(self) for rule in RULES if not rule.holds(self)]
         failed = {rule.field for rule in RULES if not rule.holds(self)}
         if not failed & set(COUNT_FIELDS) - {"num_eval_maps"}:  # the schedule's counts, each valid
-            p.extend(_schedule_problems(self))
+            p.extend(pqn_schedule_problems(self) if self.pqn is True else schedule_problems(self))
         p.extend(_combination_problems(self))
+        p.extend(pqn_problems(self))
         return p
 
     # ----------------------------------------------------------------- derived
@@ -190,12 +204,19 @@ class Config:
 
     @property
     def num_rows(self) -> int:
-        """Metrics rows of a full run."""
-        return (self.total_steps - self.learning_starts) // self.log_every
+        """Metrics rows of a full run (PQN has no prefill)."""
+        return (self.total_steps - (0 if self.pqn else self.learning_starts)) // self.log_every
+
+    @property
+    def rollout_size(self) -> int:
+        """PQN: transitions of one rollout (``num_envs * rollout_steps``, env steps of the seed)."""
+        return self.num_envs * self.rollout_steps
 
     @property
     def updates_per_row(self) -> int:
         """Gradient updates per metrics row."""
+        if self.pqn:
+            return self.log_every // self.rollout_size * self.epochs * self.minibatches
         return self.log_every // self.train_freq
 
     def hyperparams(self) -> HyperParams:
@@ -255,10 +276,6 @@ def _real(value) -> bool:
     return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
 
 
-def _count(value) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int) and 0 < value <= MAX_COUNT
-
-
 def _within(low: float, high: float, low_open: bool = False) -> Callable[[Any], bool]:
     return lambda v: _real(v) and (low < v if low_open else low <= v) and v <= high
 
@@ -292,6 +309,10 @@ COUNT_FIELDS = (
     "log_every",
     "eps_decay_steps",
     "num_eval_maps",
+    "num_envs",
+    "rollout_steps",
+    "epochs",
+    "minibatches",
 )
 
 
@@ -307,7 +328,7 @@ RULES: tuple[Rule, ...] = (
     _choice("loss", LOSSES),
     _choice("optimizer", OPTIMIZERS),
     _choice("init", INITS),
-    *(Rule(f, _count, f"a positive integer up to {MAX_COUNT} (int32)", f"{f}={DEFAULTS[f]}") for f in COUNT_FIELDS),
+    *(Rule(f, is_count, f"a positive integer up to {MAX_COUNT} (int32)", f"{f}={DEFAULTS[f]}") for f in COUNT_FIELDS),
     Rule("lr", lambda v: _real(v) and v > 0, "a finite learning rate > 0", "lr=1e-3"),
     Rule(
         "lr_decay_to", _within(0.0, 1.0), "the final fraction of lr, in [0, 1] (1 keeps it constant)", "lr_decay_to=0.1"
@@ -321,18 +342,18 @@ RULES: tuple[Rule, ...] = (
     ),
     Rule(
         "hidden",
-        lambda v: isinstance(v, tuple) and all(_count(h) for h in v),
+        lambda v: isinstance(v, tuple) and all(is_count(h) for h in v),
         f"a tuple of positive integer widths up to {MAX_COUNT}",
         "hidden=64,64",
     ),
-    Rule("n_step", lambda v: _count(v) and v <= MAX_N_STEP, f"an integer in [1, {MAX_N_STEP}]", "n_step=1"),
+    Rule("n_step", lambda v: is_count(v) and v <= MAX_N_STEP, f"an integer in [1, {MAX_N_STEP}]", "n_step=1"),
     Rule("prioritized", lambda v: isinstance(v, bool), "true or false", "prioritized=false"),
     Rule("priority_alpha", _within(0.0, 1.0), "0 <= priority_alpha <= 1 (0 samples uniformly)", "priority_alpha=0.6"),
     Rule("priority_beta", _within(0.0, 1.0), "0 <= priority_beta <= 1 (annealed to 1)", "priority_beta=0.4"),
     Rule("distributional", lambda v: isinstance(v, bool), "true or false", "distributional=false"),
     Rule(
         "num_atoms",
-        lambda v: _count(v) and 2 <= v <= MAX_ATOMS,
+        lambda v: is_count(v) and 2 <= v <= MAX_ATOMS,
         f"an integer in [2, {MAX_ATOMS}] (51 in C51)",
         "num_atoms=51",
     ),
@@ -340,54 +361,12 @@ RULES: tuple[Rule, ...] = (
     Rule("v_max", _real, "a finite return", "v_max=1.0"),
     Rule("noisy", lambda v: isinstance(v, bool), "true or false", "noisy=false"),
     Rule("noisy_sigma", lambda v: _real(v) and v > 0, "a finite sigma0 > 0 (0.5 in the paper)", "noisy_sigma=0.5"),
+    Rule("pqn", lambda v: isinstance(v, bool), "true or false", "pqn=false"),
+    Rule("q_lambda", _within(0.0, 1.0), "0 <= q_lambda <= 1", "q_lambda=0.65"),
+    Rule("layer_norm", lambda v: isinstance(v, bool), "true or false", "layer_norm=false"),
     Rule("exploring_starts", lambda v: isinstance(v, bool), "true or false", "exploring_starts=false"),
     Rule("keep_best", lambda v: isinstance(v, bool), "true or false", "keep_best=false"),
 )
-
-
-def _schedule_problems(c: Config) -> list[str]:
-    """The counts against each other (all of them valid on their own)."""
-    p = []
-    if c.batch_size > c.buffer_size:
-        p.append(
-            f"batch_size: {c.batch_size} > buffer_size {c.buffer_size}; rule: a batch fits in"
-            f" the buffer; fix: batch_size={c.buffer_size} (or a larger buffer_size)"
-        )
-    if c.learning_starts < c.batch_size:
-        room = c.batch_size + c.log_every <= MAX_COUNT  # a prefill of one batch leaves room for a row in int32
-        fix = f"learning_starts={c.batch_size}" if room else f"batch_size={DEFAULTS['batch_size']}"
-        p.append(
-            f"learning_starts: {c.learning_starts} < batch_size {c.batch_size}; rule: the buffer"
-            f" holds a batch before the first update; fix: {fix}"
-        )
-    if _count(c.n_step) and c.n_step > c.buffer_size:
-        p.append(
-            f"n_step: {c.n_step} > buffer_size {c.buffer_size}; rule: an n-step return fits in the buffer;"
-            f" fix: n_step={min(c.buffer_size, 3)}"
-        )
-    if c.log_every % c.train_freq:
-        whole = -(-c.log_every // c.train_freq) * c.train_freq
-        fix = f"log_every={whole}" if whole <= MAX_COUNT // 2 else f"train_freq={math.gcd(c.log_every, c.train_freq)}"
-        p.append(
-            f"log_every: {c.log_every} is not a multiple of train_freq {c.train_freq};"
-            f" rule: a metrics row covers whole update cycles; fix: {fix}"
-        )
-    learn = c.total_steps - c.learning_starts
-    if c.learning_starts + c.log_every > MAX_COUNT:  # no total_steps can hold both
-        over = "log_every" if c.log_every > MAX_COUNT // 2 else "learning_starts"
-        p.append(
-            f"{over}: learning_starts {c.learning_starts} + log_every {c.log_every} > {MAX_COUNT};"
-            f" rule: the prefill and one metrics row fit int32; fix: {over}={DEFAULTS[over]}"
-        )
-    elif learn < c.log_every or learn % c.log_every:
-        rows = max(1, round(learn / c.log_every))
-        rows = min(rows, (MAX_COUNT - c.learning_starts) // c.log_every)  # fits int32
-        p.append(
-            f"total_steps: {c.total_steps} - learning_starts {c.learning_starts} = {learn};"
-            f" rule: a positive multiple of log_every ({c.log_every});"
-            f" fix: total_steps={c.learning_starts + rows * c.log_every}"
-        )
-    return p
 
 
 def _combination_problems(c: Config) -> list[str]:
@@ -424,10 +403,10 @@ def _combination_problems(c: Config) -> list[str]:
 def _head_problems(c: Config) -> list[str]:
     """The C51 head's support against the rewards' discounted range, and the heads' networks."""
     p = []
-    for on, name in ((c.distributional, "distributional"), (c.noisy, "noisy")):
+    for on, name in ((c.distributional, "distributional"), (c.noisy, "noisy"), (c.layer_norm, "layer_norm")):
         if on is True and c.network not in HEAD_NETWORKS:
             p.append(
-                f"{name}: true with network {c.network!r}; rule: the C51 head and noisy layers are for"
+                f"{name}: true with network {c.network!r}; rule: the C51 head, noisy layers and LayerNorm are for"
                 f" network {' or '.join(HEAD_NETWORKS)}; fix: network=mlp (or {name}=false)"
             )
     if c.distributional is not True or not (_real(c.v_min) and _real(c.v_max) and _real(c.discount)):

@@ -1,4 +1,4 @@
-"""Named presets (``paper``, ``default``, ``rainbow``, the tabular baseline) and the ``default`` preset's
+"""Named presets (``paper``, ``default``, ``rainbow``, ``pqn``, the tabular baseline) and the ``default`` preset's
 budget from the map: how many env steps, how long epsilon anneals, the discount and the episode
 limit (``map_budget``), in whole metrics rows (``fit_total_steps``).
 
@@ -105,18 +105,35 @@ _TABULAR = dict(
 # alone (epsilon 0, as in Rainbow) no seed of 8 found the paper map's path (docs/decisions.md).
 _RAINBOW = dict(_DEFAULT, n_step=3, prioritized=True, distributional=True, noisy=True)
 
-PRESETS = {"paper": _PAPER, "default": _DEFAULT, "rainbow": _RAINBOW}
+# PQN (Gallici et al., 2025) on the default preset's map budget and epsilon schedule: no buffer
+# and no target network, 20 envs per seed in rollouts of 10 steps, 4 passes of 4 minibatches
+# over each (50 transitions per update), Q(0.65) returns, LayerNorm, the squared loss.
+_PQN = dict(
+    _DEFAULT,
+    pqn=True,
+    num_envs=20,
+    rollout_steps=10,
+    epochs=4,
+    minibatches=4,
+    q_lambda=0.65,
+    layer_norm=True,
+    loss="mse",
+)
+
+PRESETS = {"paper": _PAPER, "default": _DEFAULT, "rainbow": _RAINBOW, "pqn": _PQN}
 # Presets whose budget follows the map (``map_budget``).
-MAP_BUDGET_PRESETS = ("default", "rainbow")
+MAP_BUDGET_PRESETS = ("default", "rainbow", "pqn")
 
 
 def preset(algorithm: str = "double_dueling", name: str = "default", **overrides: Any) -> Config:
-    """The ``name`` preset (``"paper"``, ``"default"`` or ``"rainbow"``) for ``algorithm``, with overrides.
+    """The ``name`` preset (``"paper"``, ``"default"``, ``"rainbow"`` or ``"pqn"``) for ``algorithm``, with overrides.
 
     ``"rainbow"`` is ``"default"`` with every component of issue 37's ablation on (three-step
     returns, prioritized replay, C51, noisy layers); with ``algorithm="double_dueling"`` (the
     default) it is Rainbow, with another algorithm Rainbow less the Double target or the Dueling
-    head. ``"default"`` and ``"rainbow"`` take their budget from the map (``map_budget``: total steps, epsilon schedule,
+    head. ``"pqn"`` is PQN on the default preset's budget (``algorithm`` ``"dqn"`` or ``"dueling"``:
+    PQN has no target network for the Double target). ``"default"``, ``"rainbow"`` and ``"pqn"``
+    take their budget from the map (``map_budget``: total steps, epsilon schedule,
     discount, time limit, row length); fields given in ``overrides`` still win, and with a
     ``total_steps`` of the user's only the discount and the time limit come from the map.
     ``algorithm="tabular"`` gives the tabular Q-learning baseline (its own settings; under
@@ -136,7 +153,8 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
         base["exploring_starts"] = False  # random maps start anywhere already
         base["keep_best"] = False  # a sample of validation maps ranks rows only roughly (see _DEFAULT)
     if name in MAP_BUDGET_PRESETS:
-        budget = map_budget(overrides.get("map", Config.map), overrides.get("learning_starts", base["learning_starts"]))
+        prefill = 0 if base.get("pqn") else overrides.get("learning_starts", base["learning_starts"])  # PQN has none
+        budget = map_budget(overrides.get("map", Config.map), prefill)
         if "total_steps" in overrides:  # the user's budget: only the map's discount and time limit follow the map
             budget = {k: v for k, v in budget.items() if k in ("discount", "max_steps")}
         base.update(budget)

@@ -327,6 +327,13 @@ COMPONENTS_OFF = {
     "v_max": 1.0,
     "noisy": False,
     "noisy_sigma": 0.5,
+    "pqn": False,
+    "num_envs": 1,
+    "rollout_steps": 10,
+    "epochs": 4,
+    "minibatches": 4,
+    "q_lambda": 0.65,
+    "layer_norm": False,
 }
 
 

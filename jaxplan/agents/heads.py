@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import chex
 import flax.linen as nn
@@ -220,6 +220,7 @@ def q_heads(
     separate_value: bool = False,
     num_atoms: int = 1,
     noisy_sigma: float = 0.0,
+    layer_norm: bool = False,
 ):
     """features (..., F) -> Q (..., num_actions) for each of ``inputs``, through one set of layers:
     ReLU ``hidden`` dense layers, then a plain Q layer ("q") or the dueling head ("value",
@@ -227,8 +228,9 @@ def q_heads(
     its own ("value_hidden_0", ...) in place of sharing the advantage's (Wang et al. 2016's two
     streams). With ``num_atoms`` > 1 each Q is C51's logits (..., num_actions, num_atoms) instead
     (dueling combines the logits, as in Rainbow); with ``noisy_sigma`` > 0 every layer is a
-    ``NoisyDense`` of that sigma0. Called from a module's compact ``__call__``, so the layers are
-    that module's submodules (Dense_0, ..., q)."""
+    ``NoisyDense`` of that sigma0; with ``layer_norm`` each hidden layer's output is normalised
+    (``nn.LayerNorm``, PQN's network) before its ReLU. Called from a module's compact ``__call__``,
+    so the layers are that module's submodules (Dense_0, ..., q)."""
     kernel_init, bias_init = initializers(init)
 
     def layer(width: int, name: str | None = None) -> nn.Module:
@@ -237,11 +239,19 @@ def q_heads(
         return dense(width, kernel_init, bias_init, name=name)
 
     atoms = max(num_atoms, 1)
-    layers = [layer(width) for width in hidden]
+
+    def normed(width: int, name: str | None = None) -> Callable[[chex.Array], chex.Array]:
+        dense_layer = layer(width, name=name)
+        if not layer_norm:
+            return dense_layer
+        norm = nn.LayerNorm(name=None if name is None else f"{name}_norm")
+        return lambda x: norm(dense_layer(x))
+
+    layers = [normed(width) for width in hidden]
     value_layers = layers
     if dueling:
         if separate_value:
-            value_layers = [layer(width, name=f"value_hidden_{i}") for i, width in enumerate(hidden)]
+            value_layers = [normed(width, name=f"value_hidden_{i}") for i, width in enumerate(hidden)]
         value = layer(atoms, name="value")
         advantage = layer(num_actions * atoms, name="advantage")
     else:
@@ -278,6 +288,7 @@ def q_head(
     separate_value: bool = False,
     num_atoms: int = 1,
     noisy_sigma: float = 0.0,
+    layer_norm: bool = False,
 ) -> chex.Array:
     """features (..., F) -> Q (..., num_actions) (or C51's logits): ``q_heads`` of one input."""
-    return q_heads([x], hidden, dueling, num_actions, init, separate_value, num_atoms, noisy_sigma)[0]
+    return q_heads([x], hidden, dueling, num_actions, init, separate_value, num_atoms, noisy_sigma, layer_norm)[0]

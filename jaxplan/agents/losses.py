@@ -52,3 +52,23 @@ def td_loss(td: chex.Array, kind: str, weights: chex.Array | None = None) -> che
     else:
         raise ValueError(f"loss: {kind!r} is unknown; rule: 'mse' or 'huber'")
     return jnp.mean(each if weights is None else weights * each)
+
+
+def lambda_returns(r_t: chex.Array, discount_t: chex.Array, v_t: chex.Array, lambda_t: chex.Array) -> chex.Array:
+    """Lambda-returns along a trajectory's time axis (T,), as ``rlax.lambda_returns``:
+
+        G_t = r_t + discount_t * ((1 - lambda_t) * v_t + lambda_t * G_{t+1}),  G_T = v_{T-1},
+
+    so the last step bootstraps from ``v_{T-1}`` alone. ``v_t`` is the value of the state after
+    step t (for PQN's Q(lambda), max_a Q(s_{t+1}, a)); ``lambda_t`` may differ per step (0 at an
+    episode's end cuts the chain there). All (T,), float32; returns (T,)."""
+    chex.assert_rank([r_t, discount_t, v_t, lambda_t], 1)
+    chex.assert_equal_shape([r_t, discount_t, v_t, lambda_t])
+
+    def back(g_next, x):
+        r, discount, v, lam = x
+        g = r + discount * ((1.0 - lam) * v + lam * g_next)
+        return g, g
+
+    _, g = jax.lax.scan(back, v_t[-1], (r_t, discount_t, v_t, lambda_t), reverse=True)
+    return g

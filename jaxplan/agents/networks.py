@@ -68,7 +68,7 @@ class QNetwork(nn.Module):
     is C51's over ``num_atoms`` atoms from ``v_min`` to ``v_max``: Q is each action's expected
     return, or with ``logits`` the logits themselves, (..., 4, num_atoms). With ``noisy_sigma``
     > 0 the head's dense layers are noisy (``NoisyDense``; noise only where the ``"noise"`` RNG
-    is given to ``apply``).
+    is given to ``apply``). ``layer_norm`` normalises each hidden layer before its ReLU.
     """
 
     hidden: Sequence[int] = (64, 64)
@@ -81,6 +81,7 @@ class QNetwork(nn.Module):
     v_min: float = -1.0
     v_max: float = 1.0
     noisy_sigma: float = 0.0
+    layer_norm: bool = False
     logits: bool = False
 
     @nn.compact
@@ -101,6 +102,7 @@ class QNetwork(nn.Module):
             self.init_scheme,
             num_atoms=self.num_atoms,
             noisy_sigma=self.noisy_sigma,
+            layer_norm=self.layer_norm,
         )
         if self.num_atoms <= 1 or self.logits:
             return out
@@ -140,12 +142,13 @@ def make_network(
     v_min: float = -1.0,
     v_max: float = 1.0,
     noisy_sigma: float = 0.0,
+    layer_norm: bool = False,
 ) -> nn.Module:
     """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or
-    ``"table"``); the C51 head (``num_atoms`` > 1) and noisy layers (``noisy_sigma`` > 0) are
-    for the MLP and CNN only."""
-    if (num_atoms > 1 or noisy_sigma > 0) and network not in ("mlp", "cnn"):
-        raise ValueError(f"network: {network!r} has no C51 or noisy head; rule: network mlp or cnn")
+    ``"table"``); the C51 head (``num_atoms`` > 1), noisy layers (``noisy_sigma`` > 0) and
+    LayerNorm are for the MLP and CNN only."""
+    if (num_atoms > 1 or noisy_sigma > 0 or layer_norm) and network not in ("mlp", "cnn"):
+        raise ValueError(f"network: {network!r} has no C51, noisy or LayerNorm head; rule: network mlp or cnn")
     if network == "table":
         return QTable()
     if network == "mvprop":
@@ -163,4 +166,5 @@ def make_network(
         v_min=v_min,
         v_max=v_max,
         noisy_sigma=noisy_sigma,
+        layer_norm=layer_norm,
     )

@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("-a", "--algorithm", help="dqn | double | dueling | double_dueling (improved) | tabular")
-    p.add_argument("-p", "--preset", help="config preset: paper | default | rainbow (default: default)")
+    p.add_argument("-p", "--preset", help="config preset: paper | default | rainbow | pqn (default: default)")
     p.add_argument("-m", "--map", help="map preset name or an ASCII map (see 'jaxplan presets')")
     p.add_argument(
         "-s",

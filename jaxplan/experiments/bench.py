@@ -39,7 +39,7 @@ from jaxplan.config import Config
 from jaxplan.env import GridWorld, observation_shape
 from jaxplan.env.random_maps import random_map_shape
 from jaxplan.experiments.generalize_setup import Settings, training_config
-from jaxplan.presets import preset
+from jaxplan.presets import PRESETS, preset
 from jaxplan.training import lanes, loop
 from jaxplan.training.driver import loop_program
 from jaxplan.training.exported import NO_EXECUTABLES_ENV, PACKAGE
@@ -54,6 +54,7 @@ DUELING = "paper-dueling"  # the paper preset's Dueling DQN (the comparison's im
 IMPROVED = "default-improved"  # the default preset's Double + Dueling DQN (the CLI's default algorithm)
 GENERALIZE = "generalize-dqn"  # ``make generalize``'s DQN on random 8x8 maps (max-propagation network)
 VIN = "generalize-vin"  # the same cell with the value iteration network (``--network vin``)
+PQN_PAPER, PQN_REJAX = "pqn-paper", "pqn-offset"  # PQN with the paper preset's learner; on offset features
 WORKLOADS = (
     # name, kind, preset, map, seeds, CPU devices (1: JAX's default; 2: one XLA device per core;
     # AUTO: the CLI's default) [, PRNG implementation (``jax_default_prng_impl``; default THREEFRY)]
@@ -106,6 +107,11 @@ WORKLOADS = (
     ("paper-5x5/paper/256/noisy", "noisy", "paper", "paper-5x5", 256, 1),
     ("paper-5x5/default/64/noisy", "noisy", "default", "paper-5x5", 64, 1),
     ("paper-5x5/default/64/rainbow", "rainbow", "default", "paper-5x5", 64, 1),
+    # PQN: the preset, the paper's learner (beside paper/256), rejax's PQN beside its workload in jaxplan
+    *[(f"paper-5x5/pqn/{n}", "train", "pqn", "paper-5x5", n, 1) for n in (64, 256)],
+    (f"paper-5x5/{PQN_PAPER}/256", "train", PQN_PAPER, "paper-5x5", 256, 1),
+    (f"paper-5x5/{PQN_REJAX}/256", "train", PQN_REJAX, "paper-5x5", 256, 1),
+    (f"paper-5x5/{PQN_REJAX}/256/rejax", "rejax", PQN_REJAX, "paper-5x5", 256, 1),
     ("buffer/paper/64/x1", "buffer1", "paper", "paper-5x5", 64, 1),
     ("buffer/paper/64/x4", "buffer4", "paper", "paper-5x5", 64, 1),
 )
@@ -139,7 +145,7 @@ def useful_flops_per_step(config: Config) -> float | None:
     ``train_freq`` steps) the forward pass on the batch, its backward pass (twice the forward:
     input and weight gradients), the target network on the next observations and, for the
     Double target, the online network on them too."""
-    if config.network != "mlp":
+    if config.network != "mlp" or config.pqn:  # PQN's updates are counted differently
         return None
     sizes = (math.prod(observation_shape(config.obs_mode, config.map_shape)), *config.hidden, 4)
     forward = sum(2 * i * o for i, o in zip(sizes[:-1], sizes[1:], strict=True))  # per sample
@@ -183,6 +189,12 @@ def bench_config(preset_name: str, map_name: str, **overrides) -> Config:
     if preset_name in (GENERALIZE, VIN):
         settings = Settings(network="vin") if preset_name == VIN else Settings()
         return dataclasses.replace(training_config("dqn", random_map_shape(map_name), settings), **overrides)
+    if preset_name == PQN_PAPER:
+        learner = ("obs_mode", "hidden", "init", "loss", "optimizer", "lr", "discount", "eps_start", "eps_end")
+        paper = {k: PRESETS["paper"][k] for k in (*learner, "eps_decay_steps", "max_grad_norm")}
+        return preset("dqn", "pqn", map=map_name, **(paper | overrides))
+    if preset_name == PQN_REJAX:
+        return preset("dqn", "pqn", map=map_name, **({"obs_mode": "offset", "exploring_starts": False} | overrides))
     return preset("dqn", preset_name, map=map_name, **overrides)
 
 
@@ -212,8 +224,9 @@ def run_one(
 
     overrides = {}
     base = bench_config(preset_name, map_name)
-    learn = max(base.log_every, (steps - base.learning_starts) // base.log_every * base.log_every)
-    overrides["total_steps"] = base.learning_starts + learn
+    prefill = 0 if base.pqn else base.learning_starts  # PQN has no prefill
+    learn = max(base.log_every, (steps - prefill) // base.log_every * base.log_every)
+    overrides["total_steps"] = prefill + learn
     if kind == "buffer4":
         overrides["buffer_size"] = base.buffer_size * 4
     if kind in COMPONENT_KINDS:
@@ -289,6 +302,11 @@ def run_one(
         compile_s = time.perf_counter() - t0
         run_s = median_seconds(lambda r: functools.partial(fn, lanes.seed_keys(r + 1, seeds), env_batch), repeats)
         return dict(compile_s=compile_s, run_s=run_s, env_steps=seeds * total, updates=0)
+
+    if kind == "rejax":  # rejax's PQN on the same workload
+        from jaxplan.experiments.rejax_pqn import bench_rejax
+
+        return bench_rejax(config, seeds, lambda run: median_seconds(run, repeats))
 
     hp, ep = lanes.batch_inputs(config, seeds)
     if kind == "pure":  # the README's way to reuse the trainer: defaults closed over, keys only

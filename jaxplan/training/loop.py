@@ -30,7 +30,6 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan import moved, planning
-from jaxplan.agents.networks import NUM_ACTIONS
 from jaxplan.agents.noise import uniform_index, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import (
@@ -40,16 +39,20 @@ from jaxplan.agents.replay import (
     replay_init,
 )
 from jaxplan.carry import batched_like
-from jaxplan.config import PLANNING_NETWORKS, Config, HyperParams
+from jaxplan.config import Config, HyperParams
 from jaxplan.env import observe
-from jaxplan.env.constants import EMPTY
 from jaxplan.env.types import EnvParams
+from jaxplan.training import pqn
+
+# Shared with ``pqn`` (acting, the greedy policy's scores); they keep their ``loop.*`` names.
+from jaxplan.training.acting import NOISE_PER_STEP, Q_RUNNING_DECAY, free_cell, noise_per_step  # noqa: F401
+from jaxplan.training.greedy import keep_better, policy_params, q_values, row_metrics, row_score  # noqa: F401
 
 # Keys and batching (``lanes``) and the compiler options (``xla``) lived here until 0.2.0: their
 # old paths (``loop.seed_keys``, ``loop.batch_inputs``, ``loop.compiler_options``, ...) still resolve.
 from jaxplan.training.lanes import as_typed_key, batch_inputs, default_env_params, seed_keys  # noqa: F401
 from jaxplan.training.parts import Parts, parts  # noqa: F401 (Parts: re-exported)
-from jaxplan.training.state import Best, CycleNoise, Metrics, Scores, StepInfo, TrainResult, TrainState
+from jaxplan.training.state import Best, CycleNoise, Metrics, StepInfo, TrainResult, TrainState
 
 # One gradient update (``update``); its pieces keep their ``loop.*`` names (``loop.learn``, ``loop.loss``, ...).
 from jaxplan.training.update import (  # noqa: F401
@@ -66,30 +69,7 @@ from jaxplan.training.update import (  # noqa: F401
 )
 from jaxplan.training.xla import compiler_options  # noqa: F401
 
-Q_RUNNING_DECAY = 0.99  # the tutorial's running Q estimate: q = 0.99 q + 0.01 max_a Q(s_t, a)
-NOISE_PER_STEP = 2 + NUM_ACTIONS  # uniforms per env step: explore?, random action, tie-breaks
-
-
-def noise_per_step(config: Config) -> int:
-    """Uniforms per env step: ``NOISE_PER_STEP``, plus one for the next episode's start cell
-    with ``exploring_starts``."""
-    return NOISE_PER_STEP + int(config.exploring_starts)
-
-
 # --------------------------------------------------------------------------- pieces
-
-
-def q_values(config: Config, params, env_params: EnvParams) -> chex.Array:
-    """Q at every cell of one map: (H, W, 4)."""
-    network = parts(config).network
-    if config.network in PLANNING_NETWORKS:  # one plan of the map, read out at every cell
-        obs = observe(config.obs_mode, jnp.zeros((2,), jnp.int32), env_params)
-        return network.clone(every_cell=True).apply(params, obs)
-    h, w = env_params.cells.shape
-    rr, cc = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
-    pos = jnp.stack([rr.ravel(), cc.ravel()], axis=-1)
-    obs = jax.vmap(lambda p: observe(config.obs_mode, p, env_params))(pos)
-    return network.apply(params, obs).reshape(h, w, -1)
 
 
 def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, StepInfo]:
@@ -141,15 +121,6 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
     return state, step
 
 
-def free_cell(env_params: EnvParams, u: chex.Array) -> chex.Array:
-    """The ``floor(u * n)``-th of the map's ``n`` empty cells in row-major order: (2,) int32."""
-    free = (env_params.cells == EMPTY).ravel()
-    k = jnp.minimum(jnp.floor(u * free.sum()).astype(jnp.int32), free.sum() - 1)
-    index = jnp.argmax(jnp.cumsum(free) > k)
-    w = env_params.cells.shape[1]
-    return jnp.stack([index // w, index % w]).astype(jnp.int32)
-
-
 def update_cycle(config: Config, state: TrainState, noise: CycleNoise):
     """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``."""
     state, steps = jax.lax.scan(functools.partial(act, config), state, noise.act)
@@ -182,73 +153,17 @@ def row(config: Config, state: TrainState, _=None) -> tuple[TrainState, Metrics]
     state = source.refill(key_pool, state.replace(key=key))
     noise = row_noise(config, key_noise, state.buffer)
     state, (steps, losses) = jax.lax.scan(functools.partial(update_cycle, config), state, noise)
-    hp = state.hparams
-    scores, fresh = source.scores(functools.partial(q_values, config), state)
-    n_ep = steps.done.sum()
-
-    def per_episode(x):
-        return jnp.where(n_ep > 0, x.sum() / jnp.maximum(n_ep, 1), jnp.nan)
-
-    metrics = Metrics(
-        env_steps=state.env_steps,
-        loss=losses.mean(),
-        epsilon=linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps),
-        q_running=state.q_running,
-        v_running=state.v_running,
-        q_visited=steps.q_max.mean(),
-        v_visited=steps.v_star.mean(),
-        bias_mean=scores.bias_mean,
-        bias_start=scores.bias_start,
-        q_start=scores.q_start,
-        episodes=n_ep.astype(jnp.int32),
-        episode_return=per_episode(steps.ep_return),
-        episode_length=per_episode(steps.ep_length.astype(jnp.float32)),
-        success_rate=per_episode(steps.success.astype(jnp.float32)),
-        hazard_rate=per_episode(steps.hazard.astype(jnp.float32)),
-        greedy_success=scores.success,
-        greedy_optimal=scores.optimal,
-        greedy_length=scores.length,
-        fresh_maps=jnp.asarray(fresh, jnp.float32),
-    )
-    if config.keep_best:
-        state = state.replace(best=keep_better(state, scores))
-    return state, metrics
-
-
-def row_score(scores: Scores) -> chex.Array:
-    """What ``keep_best`` ranks rows by, () float32 in [0, 3]: the greedy walk's success and
-    optimality from the start (0 or 1 on a fixed map) plus the fraction of free cells walked
-    optimally; on random maps each is a mean over the validation maps. On a fixed map a row
-    whose walk from the start is optimal outranks one whose is not (``optimal_all`` < 1 there),
-    and among those the one optimal from more free cells wins."""
-    return sum(x.astype(jnp.float32) for x in (scores.success, scores.optimal, scores.optimal_all))
-
-
-def keep_better(state: TrainState, scores: Scores) -> Best:
-    """``state.best``, or the row just scored (``scores`` of its params ``state.params``, at
-    ``state.env_steps``) when it scores at least as high: ties go to the later row, the one
-    trained longer."""
-    best = cast(Best, state.best)
-    score = row_score(scores)
-    better = score >= best.score
-    return Best(
-        params=jax.tree.map(lambda new, old: jnp.where(better, new, old), state.params, best.params),
-        score=jnp.where(better, score, best.score),
-        env_steps=jnp.where(better, state.env_steps, best.env_steps),
-    )
-
-
-def policy_params(state: TrainState):
-    """The parameters of the policy a run hands over: the best row's with ``keep_best``, else
-    the last (``state.params``, which the carry always continues from)."""
-    return state.params if state.best is None else state.best.params
+    return row_metrics(config, state, steps, losses)
 
 
 # --------------------------------------------------------------------------- a whole run
 
 
 def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, env_params=None) -> TrainState:
-    """A fresh carry, after the prefill scan of ``learning_starts`` env steps."""
+    """A fresh carry, after the prefill scan of ``learning_starts`` env steps (``pqn.init``
+    for PQN, which has none)."""
+    if config.pqn:
+        return pqn.init(config, key, hparams, env_params)
     p = parts(config)
     hparams = config.hyperparams() if hparams is None else hparams
     env_params = p.source.default_params() if env_params is None else env_params
@@ -313,7 +228,7 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
 
 def run(config: Config, state: TrainState, num_rows: int) -> tuple[TrainState, Metrics]:
     """Continue training for ``num_rows`` metrics rows (``num_rows * log_every`` env steps)."""
-    return jax.lax.scan(functools.partial(row, config), state, None, length=num_rows)
+    return jax.lax.scan(functools.partial(pqn.row if config.pqn else row, config), state, None, length=num_rows)
 
 
 def evaluate_state(config: Config, state: TrainState) -> tuple[planning.Evaluation, chex.Array]:

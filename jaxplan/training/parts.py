@@ -49,5 +49,6 @@ def parts(config: Config) -> Parts:
         v_min=config.v_min,
         v_max=config.v_max,
         noisy_sigma=config.noisy_sigma if config.noisy else 0.0,
+        layer_norm=config.layer_norm,
     )
     return Parts(network, optimizer(config), map_source(config), obs_shape)

@@ -172,21 +172,29 @@ def _learn_prioritized(config: Config, state: TrainState, u: chex.Array | None) 
     return apply_update(config, state, grads), value
 
 
-def apply_update(config: Config, state: TrainState, grads) -> TrainState:
-    """The optimizer's step on ``grads`` (the learning rate traced, maybe decayed), then the
-    (periodic, maybe soft) target update."""
+def optimizer_step(config: Config, state: TrainState, grads) -> TrainState:
+    """The optimizer's step on ``grads`` (the learning rate traced, maybe decayed): new online
+    parameters and optimizer state, one more learn step; the target net untouched."""
     hp = state.hparams
     direction, opt_state = parts(config).tx.update(grads, state.opt_state, state.params)
     lr = hp.lr if config.lr_decay_to == 1.0 else hp.lr * lr_scale(config, state.learn_steps)
     params = optax.apply_updates(state.params, jax.tree.map(lambda d: -lr * d, direction))
-    learn_steps = state.learn_steps + 1
+    return state.replace(params=params, opt_state=opt_state, learn_steps=state.learn_steps + 1)
+
+
+def apply_update(config: Config, state: TrainState, grads) -> TrainState:
+    """The optimizer's step on ``grads`` (``optimizer_step``), then the (periodic, maybe soft)
+    target update."""
+    hp = state.hparams
+    state = optimizer_step(config, state, grads)
+    params, learn_steps = state.params, state.learn_steps
     # Every target_period learn steps, move the target toward the online net by tau (optax's
     # Polyak step; tau = 1 is a hard copy). An explicit select rather than
     # optax.periodic_update's lax.cond, whose predicate differs per vmapped seed.
     due = learn_steps % hp.target_period == 0
     blended = optax.incremental_update(params, state.target_params, hp.tau)
     target_params = jax.tree.map(lambda new, old: jnp.where(due, new, old), blended, state.target_params)
-    return state.replace(params=params, target_params=target_params, opt_state=opt_state, learn_steps=learn_steps)
+    return state.replace(target_params=target_params)
 
 
 def lr_scale(config: Config, learn_steps: chex.Array) -> chex.Array:
@@ -197,4 +205,4 @@ def lr_scale(config: Config, learn_steps: chex.Array) -> chex.Array:
 
 def total_updates(config: Config) -> int:
     """Gradient updates of a full run."""
-    return (config.total_steps - config.learning_starts) // config.train_freq
+    return config.num_rows * config.updates_per_row
