@@ -143,7 +143,9 @@ def learn(
 
 def rollout_update(config: Config, state: TrainState, noise: RolloutNoise):
     """One rollout of ``rollout_steps`` steps of every env, its targets, then its updates."""
-    state, (rollout, steps) = jax.lax.scan(functools.partial(act, config), state, noise.act)
+    rollout: Transition
+    steps: StepInfo
+    state, (rollout, steps) = jax.lax.scan(lambda s, u: act(config, s, u), state, noise.act)
     g = targets(config, state, rollout)
     n = config.rollout_size
     flat_obs = rollout.obs.reshape((n, *rollout.obs.shape[2:]))
@@ -187,7 +189,7 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         params=params,
         target_params=None,
         opt_state=p.tx.init(params),
-        buffer=None,
+        buffer=None,  # type: ignore[arg-type]  # PQN keeps no replay buffer
         env_state=env_state,
         obs=obs,
         key=key_run,

@@ -35,7 +35,7 @@ class TrainState:
     params: Any  # online network parameters
     target_params: Any  # target network parameters (None with PQN, which has none)
     opt_state: Any  # optimizer state (learning rate applied outside, see ``loop.learn``)
-    buffer: Replay | None  # the replay buffer (None with PQN); with PQN the env fields lead with (num_envs,)
+    buffer: Replay  # the replay buffer (None with PQN, ``pqn.init``); with PQN the env fields lead with (num_envs,)
     env_state: EnvState | RandomMapState  # a RandomMapState on random maps
     obs: chex.Array  # (*obs_shape,) current observation
     key: chex.PRNGKey  # typed key
