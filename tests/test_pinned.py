@@ -14,9 +14,11 @@ still reproduce the old digests bitwise (``random-vin-reference``). The default 
 evaluation digest held); ``$JAXPLAN_PLAIN_DUELING`` reproduces the old digests bitwise.
 
 The digests hold for one JAX version on one kind of CPU (XLA's code generation differs between
-releases and CPUs): pinned for two kinds (``CPU_KIND``), they skip with any other JAX release.
+releases and CPUs): pinned for three kinds (``CPU_KIND``), they skip with any other JAX release.
 The second kind, an AMD EPYC without AVX-512, was met on 2026-12-17: there every digest differed
 at the last landed commit (ff63980) as at 8cce525; its set was recorded from both, which agree.
+The third, an AMD EPYC with AVX-512, was met on 2026-12-24 and recorded the same way (4c3e842
+and the PQN commit).
 """
 
 import hashlib
@@ -41,7 +43,8 @@ PINNED_MACHINE = "x86_64"
 
 
 def _cpu_kind() -> str:
-    """``"epyc-avx2"`` on an AMD EPYC without AVX-512, else ``"original"`` (the CPU of a594b12)."""
+    """``"epyc-avx2"`` on an AMD EPYC without AVX-512, ``"epyc-avx512"`` on one with it, else
+    ``"original"`` (the CPU of a594b12)."""
     try:
         info = Path("/proc/cpuinfo").read_text()
     except OSError:
@@ -50,7 +53,9 @@ def _cpu_kind() -> str:
     flags = re.search(r"^flags\s*:\s*(.*)$", info, re.M)
     epyc = bool(model) and model.group(1).startswith("AMD EPYC")
     avx512 = bool(flags) and "avx512f" in flags.group(1).split()
-    return "epyc-avx2" if epyc and not avx512 else "original"
+    if not epyc:
+        return "original"
+    return "epyc-avx512" if avx512 else "epyc-avx2"
 
 
 CPU_KIND = _cpu_kind()
@@ -179,7 +184,32 @@ PINNED_EPYC_AVX2 = {
         "q_table": "ac8a8f54ff417cd7443b3a32",
     },
 }
-PINNED = PINNED_EPYC_AVX2 if CPU_KIND == "epyc-avx2" else PINNED_ORIGINAL
+# Recorded on an AMD EPYC with AVX-512 (met 2026-12-24) at 4c3e842, the last landed commit, and
+# at the commit that added PQN, equal. Its value iteration network's digests are the original
+# CPU's; the paper case's evaluation and Q table the AVX2 EPYC's; the rest its own.
+PINNED_EPYC_AVX512 = {
+    "paper": {
+        "state": "14e2077a485048bacc237914",
+        "metrics": "a213665eb3d39b7f92a7126a",
+        "evaluation": "dd819312e57d7a830b543e0d",
+        "q_table": "34a9dcfc46f7dfa5891755fb",
+    },
+    "default-batched-lr": {
+        "state": "43b40759c989cc7e362496c1",
+        "metrics": "ea949e63aecf4999ad56c440",
+        "evaluation": "3e127ec1e564b1423efe4287",
+        "q_table": "427410a9b0daa49bb9ec2161",
+    },
+    "default-batched-lr-plain-dueling": {
+        "state": "7e69903cda9b1afecf8a9231",
+        "metrics": "a577223f88322af939a435a2",
+        "evaluation": "3e127ec1e564b1423efe4287",
+        "q_table": "73518ee80ca202a62651b0ff",
+    },
+    "random-vin": PINNED_ORIGINAL["random-vin"],
+    "random-vin-reference": PINNED_ORIGINAL["random-vin-reference"],
+}
+PINNED = {"epyc-avx2": PINNED_EPYC_AVX2, "epyc-avx512": PINNED_EPYC_AVX512}.get(CPU_KIND, PINNED_ORIGINAL)
 
 
 @pytest.fixture(autouse=True)
@@ -305,15 +335,19 @@ def test_cli_train_reproduces_the_pinned_digests(tmp_path):
 # The paper preset's part of results.json, with the config fields added since (exploring_starts,
 # False there; keep_best and lr_decay_to, see ``_compare_quick``) dropped: pinned at a594b12 (its
 # whole results.json gave 69a9dc70fb61324c5f432a5d); ``$JAXPLAN_PLAIN_DUELING`` reproduces it.
-PINNED_COMPARE_PAPER = "6a102398e37da38a94f8191c" if CPU_KIND == "epyc-avx2" else "53d5585b74e26dabdc4ebb9d"
-# Re-pinned (on epyc-avx2; None: not on the other kind) when the dueling head's mean became adds
-# (``heads._dueling_combine``, float rounding). The whole was re-pinned before that when the
-# default preset gained exploring starts and its map budget, and when keep_best's row score gained
-# the rate of optimal walks from every free cell. (The whole under the plain-dueling switch,
-# 225de59b65db516a2f1d4556, is no longer run: its default-preset part is the dueling trainer the
-# train-level plain-dueling pin covers.)
-PINNED_COMPARE_PAPER_ADDS = "b469f42ad42d499a24a7ed4e" if CPU_KIND == "epyc-avx2" else None
-PINNED_COMPARE_ADDS = "930989d4eb360d353e4c1072" if CPU_KIND == "epyc-avx2" else None
+PINNED_COMPARE_PAPER = {"epyc-avx2": "6a102398e37da38a94f8191c", "epyc-avx512": "b395bae8cdccf582fda7efb6"}.get(
+    CPU_KIND, "53d5585b74e26dabdc4ebb9d"
+)
+# Re-pinned (on epyc-avx2, recorded on epyc-avx512; None: not on the original kind) when the dueling
+# head's mean became adds (``heads._dueling_combine``, float rounding). The whole was re-pinned
+# before that when the default preset gained exploring starts and its map budget, and when
+# keep_best's row score gained the rate of optimal walks from every free cell. (The whole under the
+# plain-dueling switch, 225de59b65db516a2f1d4556, is no longer run: its default-preset part is the
+# dueling trainer the train-level plain-dueling pin covers.)
+PINNED_COMPARE_PAPER_ADDS = {"epyc-avx2": "b469f42ad42d499a24a7ed4e", "epyc-avx512": "21b8ed4c170bf7c48423aafc"}.get(
+    CPU_KIND
+)
+PINNED_COMPARE_ADDS = {"epyc-avx2": "930989d4eb360d353e4c1072", "epyc-avx512": "61963e16bbf011a70137e208"}.get(CPU_KIND)
 
 
 COMPONENTS_OFF = {

@@ -172,3 +172,21 @@ def test_pqn_composes_with_dueling_noisy_layers_and_exploring_starts():
     assert_outputs_finite(result)
     assert np.all(np.asarray(result.state.env_steps) == 1_600)
     assert np.all(np.asarray(result.state.learn_steps) == 2 * config.updates_per_row)
+
+
+def test_the_memory_estimate_counts_the_rollout_not_a_buffer():
+    """PQN's carry (shapes of ``loop.init``) fits in the estimate without its batch; the estimate
+    holds a rollout (20 envs x 10 steps) in place of the buffer the config's unused
+    ``buffer_size`` would size, and no target network."""
+    from jaxplan.training import loop, memory
+
+    config = _tiny()
+    shapes = jax.eval_shape(functools.partial(loop.init, config), jax.random.key(0))
+    exact = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))
+    parts_ = memory.bytes_per_seed(config)
+    assert "replay" not in parts_
+    assert exact <= parts_["rollout"] + parts_["params"] + parts_["maps"]
+    dqn = config.replace(pqn=False, num_envs=1, total_steps=8_200)
+    # adam, keep_best: online, 2 moments and the best row's copies, where DQN adds a target net's
+    assert parts_["params"] * 5 == memory.bytes_per_seed(dqn)["params"] * 4
+    assert parts_["rollout"] < memory.bytes_per_seed(dqn)["replay"]

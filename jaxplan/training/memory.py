@@ -2,11 +2,12 @@
 refuses a run the machine cannot hold.
 
 The estimate per seed: the replay buffer (``buffer_size`` transitions of two observations, an
-action, a reward and a flag), the network's parameters times the copies the carry holds (online,
-target, the optimizer's moments, the kept best), a sampled batch with its activations, and the
-tables the rows are scored against (V*, Q*, BFS distances: of the map, or of each validation map
-on random maps). It leaves out XLA's own temporaries, so it is close to a floor: a run refused
-by it could not run, a run it passes may still be tight.
+action, a reward and a flag; with PQN one rollout of ``num_envs * rollout_steps`` transitions and
+their targets), the network's parameters times the copies the carry holds (online, target, the
+optimizer's moments, the kept best), a sampled batch with its activations, and the tables the
+rows are scored against (V*, Q*, BFS distances: of the map, or of each validation map on random
+maps). It leaves out XLA's own temporaries, so it is close to a floor: a run refused by it could
+not run, a run it passes may still be tight.
 """
 
 from __future__ import annotations
@@ -41,18 +42,22 @@ def param_count(config: Config) -> int:
 
 
 def bytes_per_seed(config: Config) -> dict[str, int]:
-    """The estimate's parts for one seed, in bytes: ``replay``, ``params`` (every copy),
+    """The estimate's parts for one seed, in bytes: ``replay`` (PQN: ``rollout``), ``params`` (every copy),
     ``batch`` and ``maps`` (the map's V*/Q* tables; on random maps the validation maps')."""
     from jaxplan.training.parts import parts
 
     obs = math.prod(parts(config).obs_shape)
     # obs, next_obs (float32), action, reward, terminated; done for n-step returns, a priority
     transition = 2 * obs * F32 + 4 + 4 + 1 + int(config.n_step > 1) + F32 * int(config.prioritized)
-    params = param_count(config) * F32 * (1 + PARAM_COPIES[config.optimizer] + int(config.keep_best))
+    copies = PARAM_COPIES[config.optimizer] - int(config.pqn)  # PQN has no target network
+    params = param_count(config) * F32 * (1 + copies + int(config.keep_best))
     widths = sum(config.hidden) + obs
-    batch = config.batch_size * (transition + 2 * widths * F32)  # the gathered batch, activations
+    rows = config.rollout_size // config.minibatches if config.pqn else config.batch_size
+    batch = rows * (transition + 2 * widths * F32)  # the gathered batch, activations
     h, w = config.map_shape
     maps = (config.num_eval_maps if config.random_maps else 1) * h * w * MAP_CELL_BYTES
+    if config.pqn:  # no buffer: one rollout and its Q(lambda) targets
+        return {"rollout": config.rollout_size * (transition + F32), "params": params, "batch": batch, "maps": maps}
     return {"replay": config.buffer_size * transition, "params": params, "batch": batch, "maps": maps}
 
 
@@ -91,7 +96,9 @@ def memory_problems(config: Config, seeds: int, devices: Sequence, available: in
     detail = ", ".join(f"{k} {_size(v)}" for k, v in parts.items() if v)
     if fits >= 1:
         fix = f"at most {fits} seed{'s' if fits > 1 else ''} (--seeds {fits})"
-    elif parts["replay"] >= parts["params"]:
+    elif "rollout" in parts and parts["rollout"] >= parts["params"]:
+        fix = f"num_envs={max(1, config.num_envs * available // (2 * per_seed * seeds))} or lower"
+    elif parts.get("replay", 0) >= parts["params"]:
         slots = max(1, config.buffer_size * available // (2 * per_seed * seeds))
         fix = f"buffer_size={slots} or lower"
     else:
