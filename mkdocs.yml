@@ -16,6 +16,7 @@ nav:
   - Decisions: decisions.md
   - Results:
       - results/index.md
+      - PQN (2026-12-24): results/2026-12-24-pqn.md
       - The paper comparison (2026-12-22): results/2026-12-22-compare.md
       - The ablation (2026-12-22): results/2026-12-22-ablation.md
       - Quick to trust (2026-12-22): results/2026-12-22-quick-to-trust.md

@@ -133,8 +133,9 @@ def build(
     sets: list[str] | None = None,
 ) -> Config:
     """A ``Config`` from what a user gives: the preset (default ``default``) for the algorithm
-    (default the file's, else ``double_dueling``), then the fields of ``config_file`` (JSON or
-    TOML, or a run's ``config.json``), then ``map_name``, then the ``KEY=VALUE`` items of ``sets``.
+    (default the file's, else ``double_dueling``; ``dueling`` with the ``pqn`` preset), then the
+    fields of ``config_file`` (JSON or TOML, or a run's ``config.json``), then ``map_name``, then
+    the ``KEY=VALUE`` items of ``sets``.
     A map that names a file (``env.maps.read_map_spec``) is that file's ASCII text; in a config
     file, relative to the file's folder."""
     data = read_table(config_file, "config") if config_file else {}
@@ -150,5 +151,7 @@ def build(
     if "map" in sets_fields:
         sets_fields["map"] = read_map_spec(sets_fields["map"])
     fields.update(sets_fields)
-    algorithm = fields.pop("algorithm", None) or algorithm or file_algorithm or "double_dueling"
+    # The improved DQN by default; with PQN its dueling head alone (PQN has no target net for Double).
+    default_algorithm = "dueling" if preset_name == "pqn" else "double_dueling"
+    algorithm = fields.pop("algorithm", None) or algorithm or file_algorithm or default_algorithm
     return preset(algorithm, preset_name or "default", **fields)

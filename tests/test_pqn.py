@@ -190,3 +190,15 @@ def test_the_memory_estimate_counts_the_rollout_not_a_buffer():
     # adam, keep_best: online, 2 moments and the best row's copies, where DQN adds a target net's
     assert parts_["params"] * 5 == memory.bytes_per_seed(dqn)["params"] * 4
     assert parts_["rollout"] < memory.bytes_per_seed(dqn)["replay"]
+
+
+def test_the_pqn_preset_defaults_to_the_dueling_head():
+    """``jaxplan train -p pqn`` with no ``-a``: the improved DQN less the Double target, which
+    PQN has no target network for; an explicit Double variant is refused with that fix."""
+    from jaxplan.config_io import build
+
+    config = build(None, "pqn", "paper-5x5")
+    assert config.pqn and config.algorithm == "dueling"
+    assert build("dqn", "pqn").algorithm == "dqn"
+    with pytest.raises(ValueError, match="fix: algorithm=dueling"):
+        build("double_dueling", "pqn")
