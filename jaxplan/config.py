@@ -203,9 +203,14 @@ class Config:
         return self.algorithm in ("dueling", "double_dueling")
 
     @property
+    def prefill(self) -> int:
+        """Env steps before the first metrics row: ``learning_starts``, or 0 with PQN (no buffer to fill)."""
+        return 0 if self.pqn else self.learning_starts
+
+    @property
     def num_rows(self) -> int:
-        """Metrics rows of a full run (PQN has no prefill)."""
-        return (self.total_steps - (0 if self.pqn else self.learning_starts)) // self.log_every
+        """Metrics rows of a full run."""
+        return (self.total_steps - self.prefill) // self.log_every
 
     @property
     def rollout_size(self) -> int:

@@ -25,6 +25,8 @@ REPLAY_FIELDS = (
     "priority_alpha",
     "priority_beta",
 )
+# PQN's own fields: set without pqn, they are refused.
+PQN_FIELDS = ("num_envs", "rollout_steps", "epochs", "minibatches", "q_lambda")
 
 
 def is_count(value) -> bool:
@@ -88,7 +90,10 @@ def pqn_schedule_problems(c: Any) -> list[str]:
     p = []
     size = c.rollout_size
     if size > MAX_COUNT:
-        return [f"num_envs: {c.num_envs} x rollout_steps {c.rollout_steps} > {MAX_COUNT}; rule: a rollout fits int32"]
+        return [
+            f"num_envs: {c.num_envs} x rollout_steps {c.rollout_steps} > {MAX_COUNT}; rule: a rollout fits int32;"
+            f" fix: num_envs={max(1, MAX_COUNT // c.rollout_steps)}"
+        ]
     if size % c.minibatches:
         p.append(
             f"minibatches: {c.minibatches} does not divide the rollout's {size} transitions (num_envs {c.num_envs}"
@@ -97,9 +102,11 @@ def pqn_schedule_problems(c: Any) -> list[str]:
         )
     if c.log_every % size:
         whole = -(-c.log_every // size) * size
+        rows = max(1, round(c.total_steps / whole))
         p.append(
             f"log_every: {c.log_every} is not a multiple of the rollout's {size} env steps (num_envs {c.num_envs} x"
-            f" rollout_steps {c.rollout_steps}); rule: a metrics row covers whole rollouts; fix: log_every={whole}"
+            f" rollout_steps {c.rollout_steps}); rule: a metrics row covers whole rollouts;"
+            f" fix: log_every={whole} total_steps={min(rows, MAX_COUNT // whole) * whole}"
         )
     elif c.total_steps < c.log_every or c.total_steps % c.log_every:
         rows = max(1, round(c.total_steps / c.log_every))
@@ -107,24 +114,35 @@ def pqn_schedule_problems(c: Any) -> list[str]:
             f"total_steps: {c.total_steps}; rule: with pqn a positive multiple of log_every ({c.log_every}), there is"
             f" no prefill; fix: total_steps={min(rows, MAX_COUNT // c.log_every) * c.log_every}"
         )
+    elif c.num_rows * c.updates_per_row > MAX_COUNT:  # the learn-step counter is int32
+        per_rollout = c.epochs * c.minibatches
+        fit = max(1, MAX_COUNT // (c.total_steps // size))
+        p.append(
+            f"epochs: {c.epochs} x minibatches {c.minibatches} per rollout of {size} env steps make"
+            f" {c.num_rows * c.updates_per_row} updates in {c.total_steps} env steps; rule: at most {MAX_COUNT}"
+            f" (int32); fix: epochs={max(1, fit // c.minibatches)} (or larger rollouts)"
+            if per_rollout > 1
+            else f"total_steps: {c.total_steps}; rule: at most {MAX_COUNT} updates (int32); fix: larger rollouts"
+        )
     return p
 
 
 def pqn_problems(c: Any) -> list[str]:
     """PQN against the fields it has no use for or cannot combine with yet, and several envs
     per seed without PQN."""
-    if c.pqn is not True:
-        if c.num_envs != 1 and is_count(c.num_envs):
-            return [
-                f"num_envs: {c.num_envs} without pqn; rule: several envs per seed are PQN's (the replay"
-                " learners step one); fix: num_envs=1 (or pqn=true)"
-            ]
-        return []
+    defaults = _defaults(c)
+    if c.pqn is not True:  # PQN's own fields stay at their (unused) defaults
+        return [
+            f"{f}: {getattr(c, f)!r} without pqn; rule: {f} is PQN's (the replay learners step one env per"
+            f" seed and have no rollouts); fix: {f}={defaults[f]} (or pqn=true)"
+            for f in PQN_FIELDS
+            if getattr(c, f) != defaults[f]
+        ]
     p = [
         f"{f}: {getattr(c, f)!r} with pqn; rule: PQN keeps no replay buffer, target network or prefill, so"
-        f" {f} stays at its (unused) default; fix: {f}={_defaults(c)[f]} (or pqn=false)"
+        f" {f} stays at its (unused) default; fix: {f}={defaults[f]}"
         for f in REPLAY_FIELDS
-        if getattr(c, f) != _defaults(c)[f]
+        if getattr(c, f) != defaults[f]
     ]
     if c.double:
         p.append(
@@ -133,7 +151,7 @@ def pqn_problems(c: Any) -> list[str]:
             f"{'dueling' if c.algorithm in ('dueling', 'double_dueling') else 'dqn'}"
         )
     if c.algorithm == "tabular":
-        p.append("algorithm: 'tabular' with pqn; rule: PQN trains a network; fix: algorithm=dqn")
+        p.append("algorithm: 'tabular' with pqn; rule: PQN trains a network, not a Q table; fix: pqn=false")
     if c.distributional is True:
         p.append(
             "distributional: true with pqn; rule: PQN's Q(lambda) returns are for Q values, not C51's"

@@ -152,6 +152,7 @@ def test_combined_verdict_over_the_readings():
         (["--maps", "seeded-8x8"], "--maps: 'seeded-8x8' is one random map per seed; rule:"),
         (["--maps", "suite-8x8-9"], "map: 'suite-8x8-9' is unknown"),
         (["--preset", "nope"], "--preset: 'nope' is unknown; rule:"),
+        (["--preset", "pqn"], "--preset: 'pqn' with the ablation; rule:"),
         (["--steps", "100"], "--steps: 100 must be greater than learning_starts"),
         (["--seeds", "1"], "argument --seeds: 1; rule: an integer >= 2"),
     ],

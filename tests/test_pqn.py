@@ -1,7 +1,8 @@
 """PQN (``jaxplan.training.pqn``): lambda-returns against rlax and a hand-worked table, a
 rollout's Q(lambda) targets worked out step by step (terminal steps, truncation, chains cut at
-episode ends), LayerNorm in the network, the config's refusals, and learning on the corridor:
-Q* at the start within a tenth, the chunked (checkpointed) run bitwise the one-shot run."""
+episode ends), what ``act`` stores at episode ends, LayerNorm in the network, the config's
+refusals, and learning on the corridor: Q* at the start within a tenth; a resumed chunked run
+bitwise the uninterrupted one, and the one-shot run equal to float32 rounding."""
 
 import functools
 
@@ -93,6 +94,13 @@ def test_layer_norm_normalises_each_hidden_layer_before_its_relu():
         h = np.asarray(state["intermediates"][name]["__call__"][0])  # (5, 8), scale 1 and bias 0 at init
         np.testing.assert_allclose(h.mean(-1), 0.0, atol=1e-5)
         np.testing.assert_allclose(h.var(-1), 1.0, rtol=1e-3)
+    # by hand: Dense_1 reads relu(LayerNorm_0(Dense_0(obs))), the ReLU after the norm
+    p = params["params"]
+    h0 = obs @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]
+    mean, var = h0.mean(-1, keepdims=True), h0.var(-1, keepdims=True)
+    normed = (h0 - mean) / jnp.sqrt(var + 1e-6) * p["LayerNorm_0"]["scale"] + p["LayerNorm_0"]["bias"]
+    h1 = jnp.maximum(normed, 0.0) @ p["Dense_1"]["kernel"] + p["Dense_1"]["bias"]
+    np.testing.assert_allclose(state["intermediates"]["Dense_1"]["__call__"][0], h1, rtol=1e-4, atol=1e-5)
     plain = make_network("mlp", (8, 8), False, "default").init(jax.random.key(0), obs)
     assert not any(k.startswith("LayerNorm") for k in plain["params"])
 
@@ -108,10 +116,16 @@ def test_layer_norm_normalises_each_hidden_layer_before_its_relu():
         (dict(distributional=True, v_min=-10.0, v_max=10.0), "distributional: true with pqn"),
         (dict(map="random-5x5"), "map: 'random-5x5' with pqn; rule: PQN trains on one fixed map"),
         (dict(minibatches=3), "minibatches: 3 does not divide the rollout's 200 transitions"),
-        (dict(log_every=900, total_steps=9_000), "log_every: 900 is not a multiple of the rollout's 200"),
+        (dict(log_every=900, total_steps=9_000), "rollout's 200 env steps (num_envs 20 x rollout_steps 10); rule"),
         (dict(total_steps=8_100), "total_steps: 8100; rule: with pqn a positive multiple of log_every (800)"),
         (dict(q_lambda=1.5), "q_lambda: 1.5; rule: 0 <= q_lambda <= 1"),
         (dict(pqn=False, num_envs=4), "num_envs: 4 without pqn"),
+        (dict(pqn=False, num_envs=1, rollout_steps=5), "rollout_steps: 5 without pqn; rule: rollout_steps is PQN's"),
+        (
+            dict(num_envs=1, rollout_steps=1, minibatches=1, epochs=400_000),
+            "epochs: 400000 x minibatches 1 per rollout of 1 env steps make 3200000000 updates",
+        ),
+        (dict(num_envs=2**20, rollout_steps=2**12), "rule: a rollout fits int32; fix: num_envs=524287"),
         (dict(network="vin", obs_mode="grid"), "layer_norm: true with network 'vin'"),
     ],
 )
@@ -156,6 +170,10 @@ def test_pqn_resumes_bitwise_and_its_chunks_agree_with_the_one_shot_run(tmp_path
     config, one_shot = _corridor_run()
     out = tmp_path / "run"
     chunked = jaxplan.train(config, seeds=8, chunk_rows=5, out_dir=out)
+    import json
+
+    assert json.loads((out / "config.json").read_text())["num_rows"] == config.num_rows == 10
+    assert json.loads((out / "checkpoints" / "ckpt_000010.json").read_text())["env_steps"] == 8_000  # no prefill
     for newest in (out / "checkpoints").glob("ckpt_000010.*"):
         newest.unlink()
     resumed = jaxplan.train(config, seeds=8, chunk_rows=5, out_dir=out, resume=True)
@@ -202,3 +220,54 @@ def test_the_pqn_preset_defaults_to_the_dueling_head():
     assert build("dqn", "pqn").algorithm == "dqn"
     with pytest.raises(ValueError, match="fix: algorithm=dueling"):
         build("double_dueling", "pqn")
+
+
+def test_act_stores_each_envs_transition_with_the_pre_reset_observation():
+    """Three envs on the corridor (S..G, time limit 4): env 0 always moves right (the goal at its
+    third step: terminated), env 1 always left (into the wall, truncated at its fourth), env 2 at
+    random. Each stored transition is what the env's own ``step`` gives for that env: the
+    observation acted on, the action, the reward, the pre-reset next observation and the flags;
+    the carry goes on from the post-reset observation."""
+    from jaxplan.env import GridWorld
+    from jaxplan.env.constants import LEFT, RIGHT
+
+    settings = dict(num_envs=3, rollout_steps=4, minibatches=4, log_every=1_200, total_steps=12_000, max_steps=4)
+    config = _tiny(exploring_starts=False, **settings)  # the next episode at the env's own start
+    env, env_params = GridWorld(obs_mode=config.obs_mode), make_params("corridor-1x4", 4)
+    state = pqn.init(config, jax.random.key(3))
+    rng = np.random.default_rng(0)
+    act = jax.jit(functools.partial(pqn.act, config))
+    ends = {"terminated": [], "truncated": []}
+    for t in range(8):
+        u = rng.random((3, pqn.noise_per_step(config)), dtype=np.float32)
+        u[:2, 0] = 0.0  # explore (epsilon is 1 at the start) ...
+        u[0, 1], u[1, 1] = (RIGHT + 0.5) / 4, (LEFT + 0.5) / 4  # ... with these actions
+        new, (tr, _) = act(state, jnp.asarray(u))
+        for e in range(3):
+            env_state = jax.tree.map(lambda x, e=e: x[e], state.env_state)
+            obs, _, reward, term, trunc, info = env.step(jax.random.key(0), env_state, tr.action[e], env_params)
+            np.testing.assert_array_equal(tr.obs[e], state.obs[e])
+            np.testing.assert_array_equal(tr.next_obs[e], info["final_observation"])
+            np.testing.assert_array_equal(new.obs[e], obs)
+            assert float(tr.reward[e]) == float(reward)
+            assert bool(tr.terminated[e]) == bool(term) and bool(tr.done[e]) == bool(term | trunc)
+            if e < 2 and bool(term):
+                ends["terminated"].append((e, t))
+            if e < 2 and bool(trunc) and not bool(term):
+                ends["truncated"].append((e, t))
+        assert int(new.env_steps) == int(state.env_steps) + 3
+        state = new
+    assert ends == {"terminated": [(0, 2), (0, 5)], "truncated": [(1, 3), (1, 7)]}
+    assert int(tr.action[0]) == RIGHT and int(tr.action[1]) == LEFT
+
+
+def test_a_sweep_fits_pqn_steps_without_a_prefill():
+    """``make sweep`` with the ``pqn`` preset and ``steps``: whole rows of log_every from env step
+    0 (the replay learners' rows start after ``learning_starts``)."""
+    from jaxplan.experiments.sweep import plan
+    from jaxplan.experiments.sweep_spec import SweepSpec
+
+    cells = plan(SweepSpec(algorithms=("dqn",), maps=("maze-10x10",), presets=("pqn",), seeds=2, steps=100_000))
+    (cell,) = cells
+    assert cell.config.pqn and cell.config.total_steps % cell.config.log_every == 0
+    assert abs(cell.config.total_steps - 100_000) <= cell.config.log_every

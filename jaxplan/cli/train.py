@@ -74,7 +74,7 @@ def cmd_train(args) -> int:
         checkpoint.prepare_out_dir(out, spec, args.resume)  # refuse a used or different run before compiling
     except checkpoint.CheckpointError as e:
         raise CLIError(str(e)) from None
-    steps = config.learning_starts + config.num_rows * config.log_every
+    steps = config.prefill + config.num_rows * config.log_every
     if not args.quiet:
         print(
             f"{PROG} train: {config.algorithm} on {map_label(config)}, {seeds} seeds x {steps} env steps"

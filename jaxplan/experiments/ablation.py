@@ -37,6 +37,7 @@ from jaxplan import planning
 from jaxplan.env import get_map, make_params
 from jaxplan.errors import UsageError
 from jaxplan.experiments.ablation_plan import (
+    ABLATION_PRESETS,
     COMPONENTS,
     DEFAULT_MAPS,
     DEFAULT_PRESET,
@@ -50,7 +51,6 @@ from jaxplan.experiments.args import Parser, add_jax_flags, int_at_least
 from jaxplan.experiments.compare import run_all
 from jaxplan.experiments.compare_plan import LOG_EVERY, QUICK_ROWS, STOP_ROWS, is_trainer, make_units
 from jaxplan.experiments.runner import provenance, run_main
-from jaxplan.presets import PRESETS
 from jaxplan.report import ablation as report
 from jaxplan.report.ablation_figure import KIND, figure_ablation
 from jaxplan.report.format import seconds
@@ -91,7 +91,7 @@ def build_parser() -> Parser:
     p.add_argument(
         "--preset",
         default=DEFAULT_PRESET,
-        help=f"config preset, one of {', '.join(PRESETS)} (default {DEFAULT_PRESET})",
+        help=f"config preset, one of {', '.join(ABLATION_PRESETS)} (default {DEFAULT_PRESET})",
     )
     p.add_argument(
         "--steps",

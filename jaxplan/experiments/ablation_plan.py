@@ -42,6 +42,7 @@ BASELINE, FULL = "dqn", "all"  # the labels of no component and of every compone
 
 DEFAULT_MAPS = ("paper-5x5", "suite-8x8-0", "suite-12x12-0")  # the paper's map, the suite's first of 8x8 and 12x12
 DEFAULT_PRESET = "default"
+ABLATION_PRESETS = tuple(p for p in PRESETS if p != "pqn")  # the replay learners' presets
 DEFAULT_SEEDS = 16
 QUICK_SEEDS = 3
 
@@ -213,7 +214,13 @@ def build_plan(args, table: Mapping[str, Mapping[str, Any]] = COMPONENTS) -> Pla
     if problems:
         raise UsageError(problems[0])
     if args.preset not in PRESETS:
-        raise UsageError(f"--preset: {args.preset!r} is unknown; rule: one of {', '.join(PRESETS)}")
+        raise UsageError(f"--preset: {args.preset!r} is unknown; rule: one of {', '.join(ABLATION_PRESETS)}")
+    if args.preset not in ABLATION_PRESETS:
+        raise UsageError(
+            f"--preset: {args.preset!r} with the ablation; rule: one of {', '.join(ABLATION_PRESETS)} (PQN has"
+            " no replay buffer for n-step returns or prioritized replay, nor a target net for Double);"
+            " fix: --preset default"
+        )
     components = parse_components(args.components, table)
     chosen = {c: dict(table[c]) for c in components}
     names = [p.strip() for p in args.maps.split(",") if p.strip()] if args.maps else list(DEFAULT_MAPS)

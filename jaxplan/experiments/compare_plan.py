@@ -41,14 +41,14 @@ def target_steps(config, steps: int | None, quick: bool, log_every: int) -> int:
     if steps is not None:
         return steps
     if quick:
-        return config.learning_starts + QUICK_ROWS * log_every
+        return config.prefill + QUICK_ROWS * log_every
     return config.total_steps
 
 
 def fit_steps(config, steps: int, log_every: int, who: str):
     """``config`` with ``log_every`` and ``total_steps`` near ``steps``, kept valid: ``total_steps -
     learning_starts`` rounded to a positive multiple of ``log_every``. Returns (config, note or None)."""
-    ls = config.learning_starts
+    ls = config.prefill
     if steps <= ls:
         raise UsageError(
             f"--steps: {steps} must be greater than learning_starts ({ls}) of {who}; fix: --steps {ls + log_every}"

@@ -119,7 +119,7 @@ def _cell_config(algorithm: str, map_spec: MapSpec, preset_name: str, combo: dic
     base.update(spec.overrides)
     base.update(combo)
     if spec.steps is not None:
-        start, every = base["learning_starts"], base["log_every"]
+        start, every = (0 if base.get("pqn") else base["learning_starts"]), base["log_every"]  # PQN: no prefill
         base["total_steps"] = fit_total_steps(spec.steps, start, every)
     return Config(**base)
 

@@ -275,7 +275,7 @@ def save_checkpoint(
     sidecar = {
         "format": FORMAT,
         "rows_done": int(rows_done),
-        "env_steps": int(config["learning_starts"] + rows_done * config["log_every"]),
+        "env_steps": int(_prefill(config) + rows_done * config["log_every"]),
         "config_hash": spec_hash(spec),
         "spec": spec,
         "key_impl": key_impl,
@@ -420,7 +420,7 @@ def _run_info(spec: dict, key_impl: str) -> dict:
         "config": spec["config"],
         "seeds": spec["seeds"],
         "seed": spec["seed"],
-        "num_rows": (spec["config"]["total_steps"] - spec["config"]["learning_starts"]) // spec["config"]["log_every"],
+        "num_rows": (spec["config"]["total_steps"] - _prefill(spec["config"])) // spec["config"]["log_every"],
         "config_hash": spec_hash(spec),
         "spec": spec,
         "key_impl": key_impl,
@@ -492,3 +492,8 @@ def load_run(path: str | os.PathLike) -> SavedRun:
     seeds = int(info["seeds"])
     state, metrics, _ = deserialize(data, template_state(config, seeds), info["key_impl"], seeds)
     return SavedRun(config=config, state=state, metrics=metrics, info=info)
+
+
+def _prefill(config: dict) -> int:
+    """``Config.prefill`` of a spec's config dict (0 with PQN; specs before PQN have no ``pqn``)."""
+    return 0 if config.get("pqn") else int(config["learning_starts"])

@@ -14,9 +14,10 @@ Shape of a run (``Config`` fields in brackets)::
         the metrics row (``greedy.row_metrics``)
 
 A seed's ``env_steps`` count every env's steps, so ``total_steps``, ``log_every`` and the
-epsilon schedule mean what they mean for the replay learners. The carry is a ``TrainState``
-whose env fields have a leading (num_envs,) axis and whose ``buffer`` and ``target_params``
-are None. ``loop.init`` and ``loop.run`` hand a ``pqn`` config to ``init`` and ``row``.
+epsilon schedule mean what they mean for the replay learners. The running estimates
+(``q_running``, ``v_running``) decay once per step of all envs, by their means over the envs.
+The carry is a ``TrainState`` whose env fields have a leading (num_envs,) axis and whose
+``buffer`` and ``target_params`` are None. ``loop.init`` and ``loop.run`` hand a ``pqn`` config to ``init`` and ``row``.
 """
 
 from __future__ import annotations
@@ -111,9 +112,10 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, t
 
 def targets(config: Config, state: TrainState, rollout: Transition) -> chex.Array:
     """Q(lambda) returns (rollout_steps, num_envs) of a rollout (leading axes (steps, envs)), from
-    the parameters that acted: each step bootstraps from max_a Q(s', a) of its pre-reset next
-    observation, terminal steps from nothing (discount 0), and an episode's end (terminated or
-    truncated) cuts the lambda chain (``lambda_returns`` with lambda 0 there)."""
+    the parameters that acted (with noisy layers, their target-stream noise, not the acting
+    draws): each step bootstraps from max_a Q(s', a) of its pre-reset next observation, terminal
+    steps from nothing (discount 0), and an episode's end (terminated or truncated) cuts the
+    lambda chain (``lambda_returns`` with lambda 0 there)."""
     v_next = jnp.max(apply_flat(config, state.params, rollout.next_obs, TARGET_NOISE, state), axis=-1)
     discount = state.hparams.discount * (1.0 - rollout.terminated.astype(jnp.float32))
     lam = config.q_lambda * (1.0 - cast(chex.Array, rollout.done).astype(jnp.float32))
@@ -126,7 +128,7 @@ def learn(
 ) -> tuple[TrainState, chex.Array]:
     """``epochs`` passes of ``minibatches`` gradient updates on a rollout's transitions, flat
     (rollout_size, ...): each pass in the shuffled ``order`` (epochs, rollout_size), each update on
-    its equal share. Returns the losses (epochs * minibatches,)."""
+    its equal share. Returns the updated state and the losses (epochs * minibatches,)."""
     batches = order.reshape(config.epochs * config.minibatches, -1)
 
     def one(state: TrainState, slots: chex.Array):
@@ -212,7 +214,4 @@ def init(config: Config, key: chex.PRNGKey, hparams: HyperParams | None = None, 
         **{f: batched_like(getattr(state, f), like) for f in per_seed},
         opt_state=jax.tree.map(lambda x: batched_like(x, like) if x.ndim else x, state.opt_state),
     )
-    # The carry as the chunked path sees it (a program's inputs): without the barrier the
-    # one-shot program folded the resets' constant observations into the first rows' steps and
-    # rounded their Q in the last bit differently from the chunked run.
-    return jax.lax.optimization_barrier(state)
+    return state

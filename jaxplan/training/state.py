@@ -37,7 +37,7 @@ class TrainState:
     opt_state: Any  # optimizer state (learning rate applied outside, see ``loop.learn``)
     buffer: Replay  # the replay buffer (None with PQN, ``pqn.init``); with PQN the env fields lead with (num_envs,)
     env_state: EnvState | RandomMapState  # a RandomMapState on random maps
-    obs: chex.Array  # (*obs_shape,) current observation
+    obs: chex.Array  # (*obs_shape,) current observation ((num_envs, *obs_shape) with PQN)
     key: chex.PRNGKey  # typed key
     env_steps: chex.Array  # () int32, env steps taken (prefill included)
     learn_steps: chex.Array  # () int32, gradient updates taken
