@@ -45,10 +45,12 @@ def _batching_masks(monkeypatch, fn, *args) -> dict[int, set]:
     """{id of a scan body: the set of batched-input masks JAX's scan batching rule batched it
     with} while tracing ``fn`` (other rules, e.g. the while loops of the BFS oracle, not counted)."""
     seen: dict[int, set] = collections.defaultdict(set)
+    kept = []  # every body recorded stays alive, so no later object reuses its id (a flaky merge of two scans)
     original = batching.batch_jaxpr
 
     def recording(closed_jaxpr, axis_data, in_batched, instantiate):
         if sys._getframe(1).f_code.co_name == SCAN_RULE:
+            kept.append(closed_jaxpr)
             seen[id(closed_jaxpr)].add(tuple(in_batched))
         return original(closed_jaxpr, axis_data, in_batched, instantiate)
 
