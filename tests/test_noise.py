@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.agents.noise import uniform_index, unit_uniform
+from jaxplan.agents.noise import permutation, uniform_index, unit_uniform
 
-CHI2_P001 = {4: 16.27, 10: 27.88}  # chi-square 0.999 quantiles, dof = n - 1
+CHI2_P001 = {4: 16.27, 10: 27.88, 24: 49.73}  # chi-square 0.999 quantiles, dof = n - 1
 
 
 @pytest.mark.parametrize("shape", [(7,), (3, 5), (2, 4, 6)])
@@ -45,3 +45,28 @@ def test_uniform_index_broadcasts_a_bound_per_row():
 def test_uniform_index_is_modulo_of_the_bits():
     bits = jnp.array([0, 1, 6, 7, 2**32 - 1], jnp.uint32)
     np.testing.assert_array_equal(uniform_index(bits, 7), [0, 1, 6, 0, (2**32 - 1) % 7])
+
+
+def test_permutation_by_hand():
+    """Fisher-Yates from the last position: for n = 3, position 2 swaps with bits[2] % 3, then
+    position 1 with bits[1] % 2; bits[0] is not used."""
+    bits = jnp.array([[9, 1, 2], [9, 0, 0], [0, 3, 4], [0, 0, 3]], jnp.uint32)
+    # [9,1,2]: 2 % 3 = 2 and 1 % 2 = 1, no swaps; [9,0,0]: 2<->0 gives [2,1,0], then 1<->0 [1,2,0];
+    # [0,3,4]: 4 % 3 = 1, 2<->1 gives [0,2,1], then 3 % 2 = 1, no swap; [0,0,3]: 3 % 3 = 0, as [9,0,0]
+    want = [[0, 1, 2], [1, 2, 0], [0, 2, 1], [1, 2, 0]]
+    got = permutation(bits)
+    assert got.dtype == jnp.int32
+    np.testing.assert_array_equal(got, want)
+
+
+def test_permutations_are_permutations_of_any_leading_shape_and_uniform():
+    bits = jax.random.bits(jax.random.key(0), (3, 5, 200))
+    perms = np.asarray(permutation(bits))
+    assert perms.shape == (3, 5, 200)
+    np.testing.assert_array_equal(np.sort(perms, axis=-1), np.broadcast_to(np.arange(200), perms.shape))
+    # every one of the 24 permutations of 4 about equally often (chi-square, p = 0.001)
+    four = np.asarray(permutation(jax.random.bits(jax.random.key(1), (24_000, 4))))
+    codes = four @ np.array([64, 16, 4, 1])
+    counts = np.unique(codes, return_counts=True)[1]
+    assert len(counts) == 24
+    assert ((counts - 1000) ** 2 / 1000).sum() < CHI2_P001[24]

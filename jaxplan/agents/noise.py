@@ -29,3 +29,27 @@ def uniform_index(bits: chex.Array, n: chex.Array) -> chex.Array:
     """
     chex.assert_type(bits, jnp.uint32)
     return (bits % jnp.asarray(n).astype(jnp.uint32)).astype(jnp.int32)
+
+
+def permutation(bits: chex.Array) -> chex.Array:
+    """uint32 bits (..., n) -> int32 permutations (..., n) of ``range(n)``, one per leading index.
+
+    Fisher-Yates from the last position down: position ``i`` (n-1 .. 1) swaps with
+    ``uniform_index(bits[..., i], i + 1)`` (``bits[..., 0]`` is not used), so every permutation
+    is equally likely up to ``uniform_index``'s bias. A scan of n-1 swaps, where an argsort of the
+    bits (also a uniform permutation) is a comparison sort that XLA:CPU runs slowly under ``vmap``
+    (docs/results/2026-12-24-pqn.md).
+    """
+    chex.assert_type(bits, jnp.uint32)
+    n = bits.shape[-1]
+    flat = bits.reshape(-1, n)
+    rows = jnp.arange(flat.shape[0])
+
+    def swap(perm: chex.Array, i: chex.Array) -> tuple[chex.Array, None]:
+        j = uniform_index(flat[:, i], i + 1)
+        here, there = perm[:, i], perm[rows, j]
+        return perm.at[:, i].set(there).at[rows, j].set(here), None
+
+    start = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), flat.shape)
+    perm, _ = jax.lax.scan(swap, start, jnp.arange(n - 1, 0, -1))
+    return perm.reshape(bits.shape)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.agents.losses import lambda_returns, td_loss
-from jaxplan.agents.noise import unit_uniform
+from jaxplan.agents.noise import permutation, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Transition
 from jaxplan.carry import batched_like
@@ -157,12 +157,12 @@ def rollout_update(config: Config, state: TrainState, noise: RolloutNoise):
 
 def row_noise(config: Config, key: chex.PRNGKey) -> RolloutNoise:
     """The noise of a row's rollouts, leading axis (log_every / rollout_size,): the acting
-    uniforms and each pass's shuffle (the argsort of uniform bits, a uniform permutation)."""
+    uniforms and each pass's shuffle (a uniform permutation: ``noise.permutation``)."""
     rollouts, n = config.log_every // config.rollout_size, config.rollout_size
     n_act = rollouts * n * noise_per_step(config)
     bits = jax.random.bits(key, (n_act + rollouts * config.epochs * n,))  # flat: one PRNG call
     uniforms = unit_uniform(bits[:n_act]).reshape(rollouts, config.rollout_steps, config.num_envs, -1)
-    order = jnp.argsort(bits[n_act:].reshape(rollouts, config.epochs, n), axis=-1).astype(jnp.int32)
+    order = permutation(bits[n_act:].reshape(rollouts, config.epochs, n))
     return RolloutNoise(act=uniforms, order=order)
 
 
