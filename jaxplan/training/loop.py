@@ -40,12 +40,18 @@ from jaxplan.agents.replay import (
 )
 from jaxplan.carry import batched_like
 from jaxplan.config import Config, HyperParams
-from jaxplan.env import observe
 from jaxplan.env.types import EnvParams
 from jaxplan.training import pqn
 
 # Shared with ``pqn`` (acting, the greedy policy's scores); they keep their ``loop.*`` names.
-from jaxplan.training.acting import NOISE_PER_STEP, Q_RUNNING_DECAY, free_cell, noise_per_step  # noqa: F401
+from jaxplan.training.acting import (  # noqa: F401
+    NOISE_PER_STEP,
+    Q_RUNNING_DECAY,
+    exploring_start,
+    free_cell,
+    noise_per_step,
+    record_step,
+)
 from jaxplan.training.greedy import keep_better, policy_params, q_values, row_metrics, row_score  # noqa: F401
 
 # Keys and batching (``lanes``) and the compiler options (``xla``) lived here until 0.2.0: their
@@ -84,37 +90,24 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
     obs, env_state, reward, terminated, truncated, info = p.source.env.step(
         state.key, state.env_state, action, env_params
     )
+    done = terminated | truncated
     if config.exploring_starts:  # the next episode starts at a uniform free cell, not the map's start
         fixed = cast(EnvParams, env_params)  # exploring starts are for fixed maps only (Config checks)
-        done_now = terminated | truncated
-        pos = jnp.where(done_now, free_cell(fixed, u[NOISE_PER_STEP]), env_state.pos)
-        env_state = env_state.replace(pos=pos)
-        obs = jnp.where(done_now, observe(config.obs_mode, pos, fixed), obs)
-    done = terminated | truncated
+        env_state, obs = exploring_start(config, fixed, done, u[NOISE_PER_STEP], env_state, obs)
     ends = done if config.n_step > 1 else None  # n-step returns stop at episode ends
     buffer = replay_add(
         state.buffer, Transition(state.obs, action, reward, info["final_observation"], terminated, ends)
     )
-    ep_return = state.ep_return + reward
-    ep_length = state.ep_length + 1
     v_here = p.source.v_star_at(state, state.env_state.pos)
     q_max = jnp.max(q)
-    step = StepInfo(
-        q_max=q_max,
-        v_star=v_here,
-        done=done,
-        ep_return=jnp.where(done, ep_return, 0.0),
-        ep_length=jnp.where(done, ep_length, 0),
-        success=info["reached_goal"],
-        hazard=info["hit_hazard"],
-    )
+    step, ep_return, ep_length = record_step(state.ep_return, state.ep_length, reward, done, q_max, v_here, info)
     state = state.replace(
         buffer=buffer,
         env_state=env_state,
         obs=obs,
         env_steps=state.env_steps + 1,
-        ep_return=jnp.where(done, 0.0, ep_return),
-        ep_length=jnp.where(done, 0, ep_length),
+        ep_return=ep_return,
+        ep_length=ep_length,
         q_running=Q_RUNNING_DECAY * state.q_running + (1 - Q_RUNNING_DECAY) * q_max,
         v_running=Q_RUNNING_DECAY * state.v_running + (1 - Q_RUNNING_DECAY) * v_here,
     )

@@ -35,9 +35,8 @@ from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Transition
 from jaxplan.carry import batched_like
 from jaxplan.config import Config, HyperParams
-from jaxplan.env import observe
 from jaxplan.env.types import EnvParams
-from jaxplan.training.acting import NOISE_PER_STEP, Q_RUNNING_DECAY, free_cell, noise_per_step
+from jaxplan.training.acting import NOISE_PER_STEP, Q_RUNNING_DECAY, exploring_start, noise_per_step, record_step
 from jaxplan.training.greedy import row_metrics
 from jaxplan.training.lanes import as_typed_key
 from jaxplan.training.parts import parts
@@ -75,35 +74,20 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, t
     obs, env_state, reward, terminated, truncated, info = step(state.key, state.env_state, action, env_params)
     done = terminated | truncated
     if config.exploring_starts:  # each env's next episode starts at a uniform free cell
-        pos = jnp.where(
-            done[:, None], jax.vmap(free_cell, in_axes=(None, 0))(env_params, u[:, NOISE_PER_STEP]), env_state.pos
-        )
-        env_state = env_state.replace(pos=pos)
-        obs = jnp.where(
-            done.reshape((-1,) + (1,) * (obs.ndim - 1)),
-            jax.vmap(observe, in_axes=(None, 0, None))(config.obs_mode, pos, env_params),
-            obs,
-        )
+        start = jax.vmap(functools.partial(exploring_start, config, env_params))
+        env_state, obs = start(done, u[:, NOISE_PER_STEP], env_state, obs)
     transition = Transition(state.obs, action, reward, info["final_observation"], terminated, done)
-    ep_return = state.ep_return + reward
-    ep_length = state.ep_length + 1
     q_max = jnp.max(q, axis=-1)
     v_here = jax.vmap(p.source.v_star_at, in_axes=(None, 0))(state, state.env_state.pos)
-    info_step = StepInfo(
-        q_max=q_max,
-        v_star=v_here,
-        done=done,
-        ep_return=jnp.where(done, ep_return, 0.0),
-        ep_length=jnp.where(done, ep_length, 0),
-        success=info["reached_goal"],
-        hazard=info["hit_hazard"],
+    info_step, ep_return, ep_length = jax.vmap(record_step)(
+        state.ep_return, state.ep_length, reward, done, q_max, v_here, info
     )
     state = state.replace(
         env_state=env_state,
         obs=obs,
         env_steps=state.env_steps + config.num_envs,
-        ep_return=jnp.where(done, 0.0, ep_return),
-        ep_length=jnp.where(done, 0, ep_length),
+        ep_return=ep_return,
+        ep_length=ep_length,
         q_running=Q_RUNNING_DECAY * state.q_running + (1 - Q_RUNNING_DECAY) * q_max.mean(),
         v_running=Q_RUNNING_DECAY * state.v_running + (1 - Q_RUNNING_DECAY) * v_here.mean(),
     )
