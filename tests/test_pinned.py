@@ -31,7 +31,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import pytest
-from helpers import TINY_PAPER, digest
+from helpers import TEST_CACHE, TINY_PAPER, digest
 
 import jaxplan
 from jaxplan.config import Config
@@ -373,12 +373,14 @@ COMPONENTS_OFF = {
 
 def _compare_quick(tmp_path, *args: str) -> dict:
     """``compare.py --quick --full-budget`` in a fresh process (every run trains its budget, in
-    one program, as when the digests were pinned): its results.json presets, with the config
+    one program, as when the digests were pinned), its programs kept in the session's cache (the
+    two such tests share the programs the dueling switch does not touch): its results.json presets, with the config
     fields and keys added since dropped (keep_best, on in the default preset's DQNs; lr_decay_to,
     1; n_step, 1; prioritized and its exponents, off; the env steps each run trained, its whole budget here)."""
     out = tmp_path / "compare"
     proc = subprocess.run(
-        [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget", "--no-cache"]
+        [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget"]
+        + ["--cache-dir", str(TEST_CACHE)]
         + ["--out", str(out), *args],
         cwd=REPO,
         capture_output=True,
@@ -405,6 +407,7 @@ def _paper_digest(presets: dict) -> str:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("pinned-compare")  # one worker: the second run reuses the first's programs
 def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
     if PINNED_COMPARE_PAPER_ADDS is None:
         pytest.skip("not re-pinned on this CPU kind since the dueling head became adds")
@@ -415,6 +418,7 @@ def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("pinned-compare")  # one worker: the second run reuses the first's programs
 def test_compare_quick_with_the_plain_dueling_switch_reproduces_the_paper_presets_old_numbers(tmp_path, monkeypatch):
     """The paper preset's part as pinned at a594b12, before the dueling head became adds; the
     default preset's dueling trainers under the switch are pinned by

@@ -54,9 +54,10 @@ def test_suite_spec_file_names_the_suite_and_every_preset_map():
     assert np.all([a in spec.algorithms for a in ("dqn", "double", "dueling", "double_dueling")])
 
 
-# The suite's learning test: a small part of `make suite` (the 5x5 maps and the 8x8 maps whose
-# budget is at most 50k env steps, DQN and Double DQN in one program, 4 seeds), through the sweep
-# as the make target runs it, with nothing set but the map.
+# The suite's learning test: a small part of `make suite` (the 5x5 maps and the 8x8 maps of the
+# commonest budget of at most 50k env steps, DQN and Double DQN, 2 seeds: one program per size,
+# as a map of another budget would be a program of its own), through the sweep as the make
+# target runs it, with nothing set but the map.
 SMALL_SUITE_SEEDS = 2
 MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 47/48 on 8x8
 
@@ -65,11 +66,14 @@ MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 
 @pytest.mark.xdist_group("suite-learning")
 def test_default_preset_solves_small_suite_maps_with_nothing_set_but_the_map(tmp_path):
     import csv
+    import statistics
 
     from jaxplan.experiments import sweep
     from jaxplan.presets import map_budget
 
-    eight = [name for name, text in suite.named_maps((8,)).items() if map_budget(text)["total_steps"] <= 50_000]
+    budgets = {name: map_budget(text)["total_steps"] for name, text in suite.named_maps((8,)).items()}
+    common = statistics.mode(b for b in budgets.values() if b <= 50_000)
+    eight = [name for name, budget in budgets.items() if budget == common]
     maps = ["suite-5x5", *eight]
     argv = ["--maps", *maps, "--algorithms", "dqn,double", "--presets", "default", "--seeds", str(SMALL_SUITE_SEEDS)]
     report = sweep.run(parse_args([*argv, "--out", str(tmp_path), "--no-plots"]))
