@@ -31,7 +31,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import pytest
-from helpers import TEST_CACHE, TINY_PAPER, digest
+from helpers import TINY_PAPER, digest
 
 import jaxplan
 from jaxplan.config import Config
@@ -371,16 +371,24 @@ COMPONENTS_OFF = {
 }
 
 
-def _compare_quick(tmp_path, *args: str) -> dict:
+@pytest.fixture(scope="session")
+def compare_cache(tmp_path_factory):
+    """The two pinned comparisons' own compilation cache, empty at the start of each session:
+    the second run compiles only what the first did not (the dueling switch's programs), and no
+    executable comes from another test's process or an earlier session."""
+    return tmp_path_factory.mktemp("pinned-compare-cache")
+
+
+def _compare_quick(tmp_path, cache, *args: str) -> dict:
     """``compare.py --quick --full-budget`` in a fresh process (every run trains its budget, in
-    one program, as when the digests were pinned), its programs kept in the session's cache (the
-    two such tests share the programs the dueling switch does not touch): its results.json presets, with the config
-    fields and keys added since dropped (keep_best, on in the default preset's DQNs; lr_decay_to,
-    1; n_step, 1; prioritized and its exponents, off; the env steps each run trained, its whole budget here)."""
+    one program, as when the digests were pinned), compiled into ``cache``: its results.json
+    presets, with the config fields and keys added since dropped (keep_best, on in the default
+    preset's DQNs; lr_decay_to, 1; n_step, 1; prioritized and its exponents, off; the env steps
+    each run trained, its whole budget here)."""
     out = tmp_path / "compare"
     proc = subprocess.run(
         [sys.executable, str(REPO / "experiments" / "compare.py"), "--quick", "--full-budget"]
-        + ["--cache-dir", str(TEST_CACHE)]
+        + ["--cache-dir", str(cache)]
         + ["--out", str(out), *args],
         cwd=REPO,
         capture_output=True,
@@ -407,23 +415,25 @@ def _paper_digest(presets: dict) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("pinned-compare")  # one worker: the second run reuses the first's programs
-def test_compare_quick_reproduces_the_pinned_numbers(tmp_path):
+@pytest.mark.xdist_group("pinned-compare")  # one worker, one cache (``compare_cache``)
+def test_compare_quick_reproduces_the_pinned_numbers(tmp_path, compare_cache):
     if PINNED_COMPARE_PAPER_ADDS is None:
         pytest.skip("not re-pinned on this CPU kind since the dueling head became adds")
-    presets = _compare_quick(tmp_path)
+    presets = _compare_quick(tmp_path, compare_cache)
     whole = json.dumps(presets, sort_keys=True)
     assert _paper_digest(presets) == PINNED_COMPARE_PAPER_ADDS, "the paper preset's results changed"
     assert hashlib.sha256(whole.encode()).hexdigest()[:24] == PINNED_COMPARE_ADDS
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("pinned-compare")  # one worker: the second run reuses the first's programs
-def test_compare_quick_with_the_plain_dueling_switch_reproduces_the_paper_presets_old_numbers(tmp_path, monkeypatch):
+@pytest.mark.xdist_group("pinned-compare")  # one worker, one cache (``compare_cache``)
+def test_compare_quick_with_the_plain_dueling_switch_reproduces_the_paper_presets_old_numbers(
+    tmp_path, monkeypatch, compare_cache
+):
     """The paper preset's part as pinned at a594b12, before the dueling head became adds; the
     default preset's dueling trainers under the switch are pinned by
     ``test_the_plain_dueling_switch_reproduces_the_old_program_bitwise``."""
     from jaxplan.agents.networks import PLAIN_DUELING_ENV
 
     monkeypatch.setenv(PLAIN_DUELING_ENV, "1")  # reaches the comparison's process
-    assert _paper_digest(_compare_quick(tmp_path, "--preset", "paper")) == PINNED_COMPARE_PAPER
+    assert _paper_digest(_compare_quick(tmp_path, compare_cache, "--preset", "paper")) == PINNED_COMPARE_PAPER

@@ -59,7 +59,7 @@ def test_suite_spec_file_names_the_suite_and_every_preset_map():
 # as a map of another budget would be a program of its own), through the sweep as the make
 # target runs it, with nothing set but the map.
 SMALL_SUITE_SEEDS = 2
-MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 47/48 on 8x8
+MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 47/48 on six 8x8 maps
 
 
 @pytest.mark.slow

@@ -1,6 +1,6 @@
 """What the training loops share about acting: the uniforms each env step draws, the running
 estimates' decay, the free cell an exploring start lands on, and an env step's episode
-bookkeeping. Each function is of one env; PQN vmaps them over its envs."""
+bookkeeping. ``exploring_start`` and ``record_step`` are of one env; PQN vmaps them over its envs."""
 
 from __future__ import annotations
 
