@@ -204,8 +204,8 @@ class Config:
 
     @property
     def prefill(self) -> int:
-        """Env steps before the first metrics row: ``learning_starts``, or 0 with PQN (no buffer to fill)."""
-        return 0 if self.pqn else self.learning_starts
+        """Env steps before the first metrics row (``prefill_steps``)."""
+        return prefill_steps(self.pqn, self.learning_starts)
 
     @property
     def num_rows(self) -> int:
@@ -260,6 +260,12 @@ class Config:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         return d
+
+
+def prefill_steps(pqn: bool, learning_starts: int) -> int:
+    """Env steps before the first metrics row: ``learning_starts``, or 0 with PQN (no buffer to
+    fill). Also for a config's fields as a dict (a run's spec, a preset being built)."""
+    return 0 if pqn else int(learning_starts)
 
 
 def field_names() -> tuple[str, ...]:

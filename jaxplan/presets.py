@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from jaxplan.config import ALIASES, Config, field_names
+from jaxplan.config import ALIASES, Config, field_names, prefill_steps
 from jaxplan.env import check_map
 from jaxplan.env.bfs import bfs_distances_host
 from jaxplan.env.constants import EMPTY
@@ -153,7 +153,7 @@ def preset(algorithm: str = "double_dueling", name: str = "default", **overrides
         base["exploring_starts"] = False  # random maps start anywhere already
         base["keep_best"] = False  # a sample of validation maps ranks rows only roughly (see _DEFAULT)
     if name in MAP_BUDGET_PRESETS:
-        prefill = 0 if base.get("pqn") else overrides.get("learning_starts", base["learning_starts"])  # PQN has none
+        prefill = prefill_steps(base.get("pqn", False), overrides.get("learning_starts", base["learning_starts"]))
         budget = map_budget(overrides.get("map", Config.map), prefill)
         if "total_steps" in overrides:  # the user's budget: only the map's discount and time limit follow the map
             budget = {k: v for k, v in budget.items() if k in ("discount", "max_steps")}

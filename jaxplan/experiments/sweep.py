@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.config import ALGORITHMS, ALIASES, Config
+from jaxplan.config import ALGORITHMS, ALIASES, Config, prefill_steps
 from jaxplan.env import make_params, observation_shape, random_params
 from jaxplan.env.maps import GridMap
 from jaxplan.errors import one_line
@@ -119,7 +119,7 @@ def _cell_config(algorithm: str, map_spec: MapSpec, preset_name: str, combo: dic
     base.update(spec.overrides)
     base.update(combo)
     if spec.steps is not None:
-        start, every = (0 if base.get("pqn") else base["learning_starts"]), base["log_every"]  # PQN: no prefill
+        start, every = prefill_steps(base.get("pqn", False), base["learning_starts"]), base["log_every"]
         base["total_steps"] = fit_total_steps(spec.steps, start, every)
     return Config(**base)
 

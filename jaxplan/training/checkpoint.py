@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from jaxplan.config import Config, HyperParams
+from jaxplan.config import Config, HyperParams, prefill_steps
 from jaxplan.training import loop
 from jaxplan.training.files import atomic_write, is_temporary
 from jaxplan.training.lanes import batch_inputs, seed_keys
@@ -275,7 +275,9 @@ def save_checkpoint(
     sidecar = {
         "format": FORMAT,
         "rows_done": int(rows_done),
-        "env_steps": int(_prefill(config) + rows_done * config["log_every"]),
+        "env_steps": int(
+            prefill_steps(config.get("pqn", False), config["learning_starts"]) + rows_done * config["log_every"]
+        ),
         "config_hash": spec_hash(spec),
         "spec": spec,
         "key_impl": key_impl,
@@ -415,12 +417,13 @@ def restore_run(out_dir: str | os.PathLike, spec: dict, template: TrainState):
 
 
 def _run_info(spec: dict, key_impl: str) -> dict:
+    c = spec["config"]
     return {
         "format": FORMAT,
-        "config": spec["config"],
+        "config": c,
         "seeds": spec["seeds"],
         "seed": spec["seed"],
-        "num_rows": (spec["config"]["total_steps"] - _prefill(spec["config"])) // spec["config"]["log_every"],
+        "num_rows": (c["total_steps"] - prefill_steps(c.get("pqn", False), c["learning_starts"])) // c["log_every"],
         "config_hash": spec_hash(spec),
         "spec": spec,
         "key_impl": key_impl,
@@ -492,8 +495,3 @@ def load_run(path: str | os.PathLike) -> SavedRun:
     seeds = int(info["seeds"])
     state, metrics, _ = deserialize(data, template_state(config, seeds), info["key_impl"], seeds)
     return SavedRun(config=config, state=state, metrics=metrics, info=info)
-
-
-def _prefill(config: dict) -> int:
-    """``Config.prefill`` of a spec's config dict (0 with PQN; specs before PQN have no ``pqn``)."""
-    return 0 if config.get("pqn") else int(config["learning_starts"])
