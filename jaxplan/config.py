@@ -70,6 +70,13 @@ MAX_N_STEP = 1000  # the longest n-step return (each update gathers batch_size x
 MAX_ATOMS = 1001  # the C51 head's most atoms (each update projects batch_size x num_atoms^2 weights)
 # Networks with the C51 head and noisy layers (the planning networks' readouts have neither yet).
 HEAD_NETWORKS = ("mlp", "cnn")
+# The value propagation network's options (config field -> its module field), network mvprop only.
+PLAN_OPTIONS = {
+    "plan_scale_free": "scale_free",
+    "plan_goal_gate": "goal_gate",
+    "plan_wall_gate": "wall_gate",
+    "plan_fixed_point": "fixed_point",
+}
 
 
 @struct.dataclass
@@ -144,6 +151,12 @@ class Config:
     minibatches: int = 4  # PQN: gradient updates per pass, each on an equal share of the rollout
     q_lambda: float = 0.65  # PQN: lambda of the Q(lambda) returns (0: one-step targets)
     layer_norm: bool = False  # LayerNorm before each hidden layer's ReLU (PQN's network; mlp and cnn)
+    # The value propagation network's (mvprop's) plan and readout, for maps larger than trained on
+    # (agents.planners.ValuePropagationNetwork has each one's why):
+    plan_scale_free: bool = False  # the Q head reads v relative to its neighbourhood's max m, scaled by m
+    plan_goal_gate: bool = False  # the goal map is 0 off the goal (no floor under the plan's values)
+    plan_wall_gate: bool = False  # the propagation is 0 on walls and hazards (no value leaks through them)
+    plan_fixed_point: bool = False  # scoring propagates to the fixed point (at most H*W steps), not H+W+4
 
     # Config fields that are traced (``HyperParams``' fields less ``double``).
     TRACED = tuple(f.name for f in dataclasses.fields(HyperParams) if f.name != "double")
@@ -375,6 +388,7 @@ RULES: tuple[Rule, ...] = (
     Rule("pqn", lambda v: isinstance(v, bool), "true or false", "pqn=false"),
     Rule("q_lambda", _within(0.0, 1.0), "0 <= q_lambda <= 1", "q_lambda=0.65"),
     Rule("layer_norm", lambda v: isinstance(v, bool), "true or false", "layer_norm=false"),
+    *(Rule(f, lambda v: isinstance(v, bool), "true or false", f"{f}=false") for f in PLAN_OPTIONS),
     Rule("exploring_starts", lambda v: isinstance(v, bool), "true or false", "exploring_starts=false"),
     Rule("keep_best", lambda v: isinstance(v, bool), "true or false", "keep_best=false"),
 )
@@ -419,6 +433,12 @@ def _head_problems(c: Config) -> list[str]:
             p.append(
                 f"{name}: true with network {c.network!r}; rule: the C51 head, noisy layers and LayerNorm are for"
                 f" network {' or '.join(HEAD_NETWORKS)}; fix: network=mlp (or {name}=false)"
+            )
+    for name in PLAN_OPTIONS:
+        if getattr(c, name) is True and c.network != "mvprop":
+            p.append(
+                f"{name}: true with network {c.network!r}; rule: an option of the value propagation network;"
+                f" fix: network=mvprop (or {name}=false)"
             )
     if c.distributional is not True or not (_real(c.v_min) and _real(c.v_max) and _real(c.discount)):
         return p

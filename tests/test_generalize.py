@@ -240,7 +240,8 @@ def test_size_generalization_scores_the_saved_parameters_on_other_sizes(tmp_path
     from jaxplan.experiments.runner import CellStore, Progress
     from jaxplan.training.files import atomic_write
 
-    cfg = S.training_config("dqn", SHAPE, S.Settings(steps=6_000, rows=5, hidden=(16,)))
+    # Without the plan options: the fixed point (scoring to convergence) would hide the depth.
+    cfg = S.training_config("dqn", SHAPE, S.Settings(steps=6_000, rows=5, hidden=(16,), plan=()))
     parts = loop.parts(cfg)
     obs = jnp.zeros(parts.obs_shape)
     params = jax.jit(jax.vmap(lambda k: parts.network.init(k, obs)))(jax.random.split(jax.random.key(3), 2))
@@ -332,6 +333,10 @@ SHORT_MARGIN = 0.10
         ["--mix-from", "4x4,5x5"],
         ["--mix-from", "1x1"],  # no room for a start and a goal
         ["--mix-from", "four"],
+        ["--plan", "scale_free,telepathy"],
+        ["--plan", "scale_free", "--network", "vin"],  # options of mvprop
+        ["--imitation-updates", "-1"],
+        ["--imitation-updates", "10", "--network", "mlp"],  # planning networks only
         ["--bogus"],
     ],
 )
@@ -350,10 +355,11 @@ def test_out_must_be_a_folder(tmp_path, capsys):
 
 def test_settings_defaults_and_quick():
     s = S.parse_args([])
-    assert s.algorithms == S.ALGORITHMS and s.sizes == ((5, 5), (8, 8)) and s.test_maps == 1000
-    assert s.network == "mvprop" and s.seeds == 4 and s.eval_sizes == ((16, 16), (24, 24))
+    assert s.algorithms == S.ALGORITHMS and s.sizes == ((8, 8),) and s.test_maps == 1000
+    assert s.network == "mvprop" and s.seeds == 4
+    assert s.eval_sizes == ((5, 5), (12, 12), (16, 16), (24, 24), (32, 32), (64, 64))
     # The default scoring sizes leave out trained ones; "none" and networks of one size have none.
-    assert S.parse_args(["--sizes", "16x16"]).eval_sizes == ((24, 24),)
+    assert S.parse_args(["--sizes", "16x16"]).eval_sizes == ((5, 5), (12, 12), (24, 24), (32, 32), (64, 64))
     assert S.parse_args(["--eval-sizes", "none"]).eval_sizes == ()
     assert S.parse_args(["--network", "mlp"]).eval_sizes == () and S.parse_args(["--quick"]).eval_sizes == ()
     assert S.parse_args(["--network", "vin", "--eval-sizes", "12x12"]).eval_sizes == ((12, 12),)
@@ -365,6 +371,15 @@ def test_settings_defaults_and_quick():
     assert cfg.eps_decay_steps == cfg.total_steps  # epsilon anneals over the whole run
     assert cfg.lr == S.RECIPE["lr"] and S.training_config("dueling", (8, 8), S.parse_args(["--lr", "5e-4"])).lr == 5e-4
     assert cfg.lr_decay_to == 1.0 and not cfg.keep_best  # the recipe: a constant rate, the last row's network
+    # The value propagation network's options, all on by default; --plan picks, "none" drops them.
+    assert s.plan == S.PLAN and cfg.plan_scale_free and cfg.plan_goal_gate and cfg.plan_wall_gate
+    assert cfg.plan_fixed_point and S.parse_args(["--plan", "none"]).plan == ()
+    some = S.training_config("dqn", (8, 8), S.parse_args(["--plan", "scale_free,fixed_point"]))
+    assert some.plan_scale_free and some.plan_fixed_point and not (some.plan_goal_gate or some.plan_wall_gate)
+    assert S.parse_args(["--network", "vin"]).plan == () and S.parse_args(["--network", "mlp"]).imitation_updates == 0
+    assert (
+        s.imitation_updates == S.IMITATION_UPDATES and S.parse_args(["--imitation-updates", "0"]).imitation_updates == 0
+    )
     tuned = S.training_config("dqn", (8, 8), S.parse_args(["--lr-decay-to", "0.1", "--keep-best"]))
     assert tuned.lr_decay_to == 0.1 and tuned.keep_best
     # --mix-from: each trained size on a mix from that size up to it (the size itself: plain maps).
@@ -391,13 +406,15 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, capsys):
     assert G.main(args) == 0  # in this process: its programs are this worker's
     stderr = capsys.readouterr().err
     names = {p.name for p in out.iterdir()}
-    figures = {"curves.png", "difficulty.png", "heldout.png", "gallery.png", "size_generalization.png"}
+    figures = {"curves.png", "difficulty.png", "heldout.png", "gallery.png", "size_generalization.png", "by_length.png"}
     assert {"results.json", "summary.md", *figures} <= names
     assert {p.name for p in (out / "test_maps").iterdir()} == {"5x5.npz", "5x5.txt", "8x8.npz", "8x8.txt"}
     cells = sorted((out / "cells").glob("[!c]*.json"))
-    assert len(cells) == 2 * len(E2E_ALGORITHMS)  # the random-map runs and the fixed-map baselines
-    assert len(list((out / "cells").glob("cross-5x5-*-on-8x8-*.json"))) == len(E2E_ALGORITHMS)
+    # The random-map runs, the fixed-map baselines and the imitation baseline (scored on 8x8 too).
+    assert len(cells) == 2 * len(E2E_ALGORITHMS) + 1
+    assert len(list((out / "cells").glob("cross-5x5-*-on-8x8-*.json"))) == len(E2E_ALGORITHMS) + 1
     assert len(list((out / "cells").glob("random-5x5-*.params.msgpack"))) == len(E2E_ALGORITHMS)
+    assert len(list((out / "cells").glob("imitation-5x5-imitation-*.params.msgpack"))) == 1
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]
     doc = json.loads((out / "results.json").read_text())
     e = doc["sizes"]["5x5"]
@@ -410,18 +427,24 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, capsys):
     assert doc["target"]["reached"] is None  # 8x8 not run in --quick
     assert set(doc["sizes"]) == {"5x5"} and set(doc["eval_sizes"]) == {"8x8"}  # 8x8 scored, never trained on
     assert doc["eval_sizes"]["8x8"]["leak_check"]["coinciding_maps"] == 0
+    imitation = e["baselines"]["imitation"]
+    assert imitation["updates"] == S.QUICK["imitation_updates"] and 0.0 <= imitation["success"]["value"] <= 1.0
+    assert set(doc["size_generalization"]["5x5"]) == {*E2E_ALGORITHMS, "imitation"}
     for alg, row in doc["size_generalization"]["5x5"].items():
         assert set(row) == {"5x5", "8x8"} and row["5x5"]["trained_on"] and not row["8x8"]["trained_on"]
-        assert row["5x5"]["success"] == e["algorithms"][alg]["success"]  # the cell's own score, unchanged
+        own = imitation if alg == "imitation" else e["algorithms"][alg]
+        assert row["5x5"]["success"] == own["success"]  # the cell's own score, unchanged
         assert len(row["8x8"]["per_seed_success"]) == 2 and 0.0 <= row["8x8"]["success"]["value"] <= 1.0
+        assert sum(b["maps"] for b in row["8x8"]["by_length"]) == 100
     summary = (out / "summary.md").read_text()
     assert "**Target**" in summary and "What limited it" in summary and "## Size generalization" in summary
-    assert "Tamar et al., 2016" in summary and "| this run: " in summary
+    assert "Tamar et al., 2016" in summary and "| this run: " in summary and "imitation of BFS actions" in summary
+    assert "Success by BFS length from the start" in summary
     assert doc["recipe"]["lr"] == 2e-3 and "Adam lr 0.002," in summary  # --lr, as trained
     for a in e["algorithms"].values():  # keep_best: each seed's kept row, the last row's score beside it
         k = a["kept_policy"]
         assert len(k["env_steps"]) == 2 and set(k["env_steps"]) <= set(a["curves"]["env_steps"])
-        assert len(k["last_row_per_seed"]) == 2 and all(0.0 <= v <= 2.0 for v in k["validation_score"])
+        assert len(k["last_row_per_seed"]) == 2 and all(0.0 <= v <= 3.0 for v in k["validation_score"])
     assert "Policy kept (`keep_best`)" in summary
     assert e["leak_check"]["validation_maps"] == 100 and 0 <= e["leak_check"]["validation_coinciding"] <= 100
     trained = [json.loads(c.read_text())["identity"]["config"] for c in (out / "cells").glob("random-*.json")]
@@ -431,6 +454,6 @@ def test_quick_end_to_end_writes_the_files_and_resumes(tmp_path, capsys):
     assert G.main(args) == 0
     again_stderr = capsys.readouterr().err
     doc2 = json.loads((out / "results.json").read_text())
-    assert doc2["timing"]["trained_cells"] == 0 and doc2["timing"]["skipped_cells"] == 2 * len(E2E_ALGORITHMS)
+    assert doc2["timing"]["trained_cells"] == 0 and doc2["timing"]["skipped_cells"] == 2 * len(E2E_ALGORITHMS) + 1
     assert doc2["sizes"]["5x5"]["algorithms"]["dqn"]["success"] == e["algorithms"]["dqn"]["success"]
     assert doc2["size_generalization"] == doc["size_generalization"] and "on held-out 8x8" not in again_stderr

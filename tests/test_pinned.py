@@ -368,6 +368,11 @@ COMPONENTS_OFF = {
     "minibatches": 4,
     "q_lambda": 0.65,
     "layer_norm": False,
+    # issue 38's plan options (the value propagation network's; compare trains none)
+    "plan_scale_free": False,
+    "plan_goal_gate": False,
+    "plan_wall_gate": False,
+    "plan_fixed_point": False,
 }
 
 

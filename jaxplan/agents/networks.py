@@ -143,16 +143,34 @@ def make_network(
     v_max: float = 1.0,
     noisy_sigma: float = 0.0,
     layer_norm: bool = False,
+    plan: dict[str, bool] | None = None,
 ) -> nn.Module:
     """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or
     ``"table"``); the C51 head (``num_atoms`` > 1), noisy layers (``noisy_sigma`` > 0) and
-    LayerNorm are for the MLP and CNN only."""
+    LayerNorm are for the MLP and CNN only; ``plan`` (``scale_free``, ``goal_gate``,
+    ``fixed_point``: ``ValuePropagationNetwork``'s fields) for the value propagation network only."""
+    if any((plan or {}).values()) and network != "mvprop":
+        raise ValueError(f"network: {network!r} has no plan options {sorted(plan or {})}; rule: network mvprop")
     if (num_atoms > 1 or noisy_sigma > 0 or layer_norm) and network not in ("mlp", "cnn"):
         raise ValueError(f"network: {network!r} has no C51, noisy or LayerNorm head; rule: network mlp or cnn")
     if network == "table":
         return QTable()
     if network == "mvprop":
-        return ValuePropagationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init)
+        options = dict(plan or {})
+        module = ValuePropagationNetwork(
+            hidden=tuple(hidden),
+            dueling=dueling,
+            init_scheme=init,
+            scale_free=options.pop("scale_free", False),
+            goal_gate=options.pop("goal_gate", False),
+            wall_gate=options.pop("wall_gate", False),
+            fixed_point=options.pop("fixed_point", False),
+        )
+        if options:
+            raise ValueError(
+                f"plan: unknown options {sorted(options)}; rule: scale_free, goal_gate, wall_gate, fixed_point"
+            )
+        return module
     if network == "vin":
         reference = os.environ.get(VIN_REFERENCE_ENV, "") not in ("", "0")
         return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init, reference=reference)

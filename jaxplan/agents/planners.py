@@ -16,7 +16,9 @@ from jaxplan.agents.heads import NUM_ACTIONS, flat_normal, initializers, q_heads
 from jaxplan.agents.value_iteration import value_iteration
 
 VALUE_FLOOR = 1e-6  # value propagation network: the smallest divisor of the relative values (v is 0 far from a goal)
-READOUT_FEATURES = 72  # value propagation network: the Q head's inputs per cell (see its docstring)
+# The same with ``scale_free``: values fall to ~0.9 ** 120 ~ 3e-6 on 64x64 maps, and the gradient
+# of a division holds the divisor's square (float32: 1e-38 and up, so no lower than ~1e-19).
+SCALE_FREE_FLOOR = 1e-18
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 # Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
 # a debugger and the bench (``reference_value_iteration``), read when a config's network is first
@@ -146,7 +148,9 @@ class ValueIterationNetwork(nn.Module):
         return _read_out(features, obs, other, self.every_cell, heads)
 
 
-def max_propagation(goal: chex.Array, propagation: chex.Array, iterations: int) -> chex.Array:
+def max_propagation(
+    goal: chex.Array, propagation: chex.Array, iterations: int, fixed_point: bool = False
+) -> chex.Array:
     """goal, propagation (N, H, W), both in [0, 1] -> v (N, H, W) in [0, 1]: from ``v = goal``,
     ``iterations`` steps of ``v <- max(v, max_k goal + propagation * (v_k - goal))`` over the four
     neighbours ``k`` (up, down, left, right; zero outside the map) of every cell.
@@ -162,7 +166,20 @@ def max_propagation(goal: chex.Array, propagation: chex.Array, iterations: int) 
         best = jnp.maximum(jnp.maximum(p[:, :-2, 1:-1], p[:, 2:, 1:-1]), jnp.maximum(p[:, 1:-1, :-2], p[:, 1:-1, 2:]))
         return jnp.maximum(v, base + propagation * best), None
 
-    v, _ = jax.lax.scan(step, goal, None, length=iterations)
+    if not fixed_point:
+        v, _ = jax.lax.scan(step, goal, None, length=iterations)
+        return v
+
+    def again(carry):  # the last step changed v, and fewer than ``iterations`` ran
+        _, changed, i = carry
+        return changed & (i < iterations)
+
+    def sweep(carry):
+        v, _, i = carry
+        new, _ = step(v, None)
+        return new, jnp.any(new != v), i + 1
+
+    v, _, _ = jax.lax.while_loop(again, sweep, (goal, jnp.array(True), jnp.array(0, jnp.int32)))
     return v
 
 
@@ -199,6 +216,9 @@ class ValuePropagationNetwork(nn.Module):
     best neighbour reads 1 at any distance) 99.1 -> 99.7%, 82.3 -> 92.7%, 80.8 -> 86.9 / 59.3%;
     the goal map's off-goal floor lowered (``goal_logit``, ``goal_prior``) 99.6%, 90.3%, 88.9 /
     65.0%; with ``plan_readout`` too 100.0% (every seed), 100%, 97.4 / 84.8%.
+    For maps larger than trained on: ``scale_free``, ``goal_gate``, ``wall_gate`` and
+    ``fixed_point`` (config ``plan_*``; measured in docs/results/2026-12-25-any-size.md). The
+    plan ``v`` (N, H, W) is sown as ``intermediates`` ``plan``.
     Interface as ``ValueIterationNetwork`` (``every_cell``, ``other``).
     """
 
@@ -230,6 +250,21 @@ class ValuePropagationNetwork(nn.Module):
     # difference exact (measured against other readouts: docs/decisions.md). In dueling the term
     # is added to V + (A - mean A) as it is, a third stream of fixed form.
     plan_readout: bool = True
+    # Scale-free readout: the head reads only features that do not shrink with the distance to
+    # the goal (the layout, v over its neighbourhood's max m, the goal and propagation maps, not
+    # v itself) and its output is scaled by m: Q = m * head + plan_scale * v(s'). Then Q / m, and
+    # so the greedy action, is the same function of the cell's surroundings at any distance.
+    scale_free: bool = False
+    # The goal map gated by the goal channel (0 off the goal): no floor under the plan, which
+    # otherwise stops values where gamma ** d falls under (1 - propagation) * goal off the goal.
+    goal_gate: bool = False
+    # The propagation map gated by the wall and hazard channels (0 on both: no path crosses a wall
+    # or goes on past a hazard). A learned propagation leaks values through walls (8x8 maps have
+    # short detours), and on large maps a leak beats a long detour.
+    wall_gate: bool = False
+    # With ``every_cell`` (scoring: no gradient), propagate to the fixed point, at most H * W
+    # steps (a while loop), instead of ``iterations``: paths longer than H + W + 4 moves planned.
+    fixed_point: bool = False
 
     @nn.compact
     def __call__(self, obs: chex.Array, other: chex.Array | None = None):
@@ -251,23 +286,40 @@ class ValuePropagationNetwork(nn.Module):
             1, kernel_init=kernel_init, bias_init=nn.initializers.constant(self.propagation_logit), name="propagation"
         )(hidden)
         goal = nn.sigmoid(goal_logit + cell[..., :1])  # (N, H, W, 1)
+        if self.goal_gate:
+            goal = goal * layout[..., 2:3]
         propagation = nn.sigmoid(propagation_logit + cell[..., 1:])
+        if self.wall_gate:
+            propagation = propagation * (1.0 - layout[..., 0:1]) * (1.0 - layout[..., 1:2])
         steps = self.iterations or vin_iterations((h, w))
-        v = max_propagation(goal[..., 0], propagation[..., 0], steps)[..., None]
+        if self.fixed_point and self.every_cell:
+            v = max_propagation(goal[..., 0], propagation[..., 0], h * w, fixed_point=True)[..., None]
+        else:
+            v = max_propagation(goal[..., 0], propagation[..., 0], steps)[..., None]
+        self.sow("intermediates", "plan", v[..., 0])  # (N, H, W): read with mutable=["intermediates"]
         around = neighbourhoods(v)  # (N, H, W, 9)
-        relative = around / jnp.maximum(jnp.max(around, axis=-1, keepdims=True), VALUE_FLOOR)
-        parts = [neighbourhoods(layout), around, relative, neighbourhoods(goal), neighbourhoods(propagation)]
+        top = jnp.max(around, axis=-1, keepdims=True)  # m: (N, H, W, 1)
+        relative = around / jnp.maximum(top, SCALE_FREE_FLOOR if self.scale_free else VALUE_FLOOR)
+        parts = [neighbourhoods(layout), relative, neighbourhoods(goal), neighbourhoods(propagation)]
+        if not self.scale_free:
+            parts.insert(1, around)
+        own_features = sum(x.shape[-1] for x in parts)  # the head's inputs: 72, or 63 scale-free
         if self.plan_readout:  # then v(s') per action, 4 more columns (not the head's input)
             parts.append(next_values(v[..., 0], layout[..., 3] * (1.0 - layout[..., 0])))
-        features = jnp.concatenate(parts, axis=-1)  # (N, H, W, 72 or 76)
+        if self.scale_free:  # then m, the last column (not the head's input)
+            parts.append(top)
+        features = jnp.concatenate(parts, axis=-1)  # (N, H, W, own_features [+ 4] [+ 1])
         plan_scale = self.param("plan_scale", nn.initializers.constant(1.0), ()) if self.plan_readout else None
 
-        def heads(inputs):  # the Q head on each of ``inputs`` (..., 72 or 76), one set of layers
-            own = [x[..., :READOUT_FEATURES] for x in inputs]
+        def heads(inputs):  # the Q head on each of ``inputs`` (..., features), one set of layers
+            own = [x[..., :own_features] for x in inputs]
             qs = q_heads(own, self.hidden, self.dueling, self.num_actions, self.init_scheme, self.separate_value)
+            if self.scale_free:
+                qs = [x[..., -1:] * q for x, q in zip(inputs, qs, strict=True)]
             if plan_scale is None:
                 return qs
-            return [q + plan_scale * x[..., READOUT_FEATURES:] for x, q in zip(inputs, qs, strict=True)]
+            nxt = slice(own_features, own_features + self.num_actions)
+            return [q + plan_scale * x[..., nxt] for x, q in zip(inputs, qs, strict=True)]
 
         return _read_out(features, obs, other, self.every_cell, heads)
 

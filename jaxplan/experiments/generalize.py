@@ -63,7 +63,7 @@ from jaxplan.experiments.runner import (
 from jaxplan.report import generalize as report
 from jaxplan.report import generalize_figures as draw
 from jaxplan.report.format import clock, seconds
-from jaxplan.training import evaluation, loop
+from jaxplan.training import evaluation, imitation, loop
 from jaxplan.training.driver import train
 from jaxplan.training.files import atomic_path, atomic_write
 from jaxplan.training.loggers import folder_loggers
@@ -75,11 +75,12 @@ from jaxplan.training.runtime import setup_jax
 @dataclasses.dataclass
 class Cell:
     """One unit of work and its result file: a training run (``kind="random"``: one algorithm on
-    one map size; ``kind="paper"``: the fixed-map agent, scored on the held-out maps of its size)."""
+    one map size; ``kind="imitation"``: the DQN agent's network imitating BFS on one map size;
+    ``kind="paper"``: the fixed-map agent, scored on the held-out maps of its size)."""
 
-    kind: str
-    algorithm: str
-    size: str  # "5x5" for random cells; "paper-5x5" for the fixed-map agent
+    kind: str  # "random" (trained by reward), "imitation" (on BFS-optimal actions) or "paper"
+    algorithm: str  # "imitation" for imitation cells
+    size: str  # "5x5" for random and imitation cells; "paper-5x5" for the fixed-map agent
     config: Any
     identity: dict
     hash: str = ""
@@ -120,6 +121,11 @@ def plan(settings: Settings, test_sets: dict[str, MapSet]) -> list[Cell]:
             # Rough cost (for the ETA): updates dominate, each about batch x cells of work.
             cost = settings.seeds * cfg.total_steps * shape[0] * shape[1] * (cfg.batch_size / cfg.train_freq + 1)
             add("random", alg, name, cfg, {"shaping": SHAPING, "test_set": tests[name]}, cost)
+        if settings.imitation_updates:
+            cfg = training_config("dqn", shape, settings)
+            extra = {"updates": settings.imitation_updates, "maps_per_update": imitation.MAPS_PER_UPDATE}
+            cost = settings.seeds * settings.imitation_updates * imitation.MAPS_PER_UPDATE * shape[0] * shape[1] * 4
+            add("imitation", "imitation", name, cfg, {**extra, "shaping": SHAPING, "test_set": tests[name]}, cost)
     if settings.baseline:
         for alg in settings.algorithms:
             cfg = baseline_config(alg)
@@ -216,9 +222,36 @@ def run_random_cell(cell: Cell, settings: Settings, ts: MapSet, devices: int, pr
     }, jax.device_get(params)
 
 
+def run_imitation_cell(cell: Cell, settings: Settings, ts: MapSet) -> tuple[dict, Any]:
+    """Train the imitation baseline of one size (``training.imitation``) and score it on the
+    held-out maps; returns its results and parameters (leading seed axis), as ``run_random_cell``."""
+    cfg = cell.config
+    t0 = time.perf_counter()
+    result = imitation.train_imitation(
+        cfg, training_distribution(cfg), cell.identity["updates"], settings.seeds, settings.seed
+    )
+    jax.block_until_ready(result.loss)
+    train_s = time.perf_counter() - t0
+    ev = evaluation.score_seeds_on_maps(cfg, result.params, ts.params(), heldout.gallery_indices(ts.bfs))
+    every = max(1, cell.identity["updates"] // ROWS_OF_CURVES)
+    curves = {
+        "updates": list(range(every, cell.identity["updates"] + 1, every)),
+        "loss": np.asarray(result.loss)[:, every - 1 :: every].round(5).tolist(),
+        "accuracy": np.asarray(result.accuracy)[:, every - 1 :: every].round(5).tolist(),
+    }
+    return {
+        "evaluation": {ts.name: heldout.encode(ev)},
+        "curves": curves,
+        "timing": {"train_s": round(train_s, 2), "wall_s": round(time.perf_counter() - t0, 2)},
+    }, jax.device_get(result.params)
+
+
+ROWS_OF_CURVES = 40  # points of the imitation baseline's loss and accuracy curves
+
+
 def params_file(store: CellStore, cell: Cell) -> Path:
-    """Where a random cell's final parameters live (flax msgpack, written before its JSON file,
-    which marks the cell complete)."""
+    """Where a trained (random or imitation) cell's final parameters live (flax msgpack, written
+    before its JSON file, which marks the cell complete)."""
     return store.folder / f"{Path(cell.filename).stem}.params.msgpack"
 
 
@@ -236,13 +269,17 @@ class CrossScore:
         return f"cross-{self.cell.size}-{self.cell.algorithm}-on-{self.on}-{self.hash}.json"
 
 
+TRAINED_KINDS = ("random", "imitation")  # cells that keep their parameters (scored on other sizes too)
+
+
 def cross_plan(cells: list[Cell], test_sets: dict[str, MapSet]) -> list[CrossScore]:
-    """Every random cell against every test set of another size (value iteration networks only:
-    the MLP's and CNN's dense layers take the flattened grid, so their parameters fit one size)."""
+    """Every trained cell (random or imitation) against every test set of another size (planning
+    networks only: the MLP's and CNN's dense layers take the flattened grid, so their parameters
+    fit one size)."""
     out = []
     for cell in cells:
         for name, ts in test_sets.items():
-            if cell.kind == "random" and cell.config.network in PLANNING_NETWORKS and name != cell.size:
+            if cell.kind in TRAINED_KINDS and cell.config.network in PLANNING_NETWORKS and name != cell.size:
                 identity = {"schema": SCHEMA, "kind": "cross", "cell": cell.hash, "test_set": ts.fingerprint}
                 out.append(CrossScore(cell, name, identity_hash(identity, 12)))
     return out
@@ -332,8 +369,8 @@ def run(settings: Settings, stream=None) -> Report:
     cells = plan(settings, test_sets)
     store = CellStore(out / "cells")
 
-    def complete(cell):  # a random cell counts once its parameters are kept too
-        return cell.kind != "random" or params_file(store, cell).is_file()
+    def complete(cell):  # a trained cell counts once its parameters are kept too
+        return cell.kind not in TRAINED_KINDS or params_file(store, cell).is_file()
 
     results = {c.hash: d for c in cells if (d := store.load(c.filename, c.hash)) is not None and complete(c)}
     jobs = cross_plan(cells, test_sets)
@@ -350,6 +387,10 @@ def run(settings: Settings, stream=None) -> Report:
         progress.start(cell.label, cell.cost, "compiling + training")
         if cell.kind == "random":
             body, params = run_random_cell(cell, settings, test_sets[cell.size], devices, progress)
+            atomic_write(params_file(store, cell), serialization.msgpack_serialize(params))
+            note = f"held-out success {heldout.decode(body['evaluation'][cell.size])[0].mean():.3f}"
+        elif cell.kind == "imitation":
+            body, params = run_imitation_cell(cell, settings, test_sets[cell.size])
             atomic_write(params_file(store, cell), serialization.msgpack_serialize(params))
             note = f"held-out success {heldout.decode(body['evaluation'][cell.size])[0].mean():.3f}"
         else:
@@ -395,7 +436,10 @@ def write_outputs(out: Path, doc: dict, test_sets: dict[str, MapSet]) -> list[Pa
     if any(e["algorithms"] for e in doc["sizes"].values()):
         figures.insert(0, ("curves.png", draw.figure_curves))
     if len(report.scored_sizes(doc)) > 1:
-        figures.append(("size_generalization.png", draw.figure_size_generalization))
+        figures += [
+            ("size_generalization.png", draw.figure_size_generalization),
+            ("by_length.png", draw.figure_by_length),
+        ]
     outputs = []
     for name, fn in [*figures, ("gallery.png", lambda path, doc: draw.figure_gallery(path, doc, test_sets))]:
         with atomic_path(out / name) as tmp:

@@ -85,17 +85,18 @@ def size_generalization(cells, results, cross, test_sets, seed: int) -> dict:
     out: dict[str, dict] = {}
     for cell in cells:
         data = results.get(cell.hash)
-        if cell.kind != "random" or data is None:
+        if cell.kind not in ("random", "imitation") or data is None:
             continue
         walks = {cell.size: data["evaluation"][cell.size]}
         walks.update({j.on: d["evaluation"] for j, d in cross.items() if j.cell is cell})
         row = {}
         for name in sorted(walks, key=lambda n: test_sets[n].shape[0] * test_sets[n].shape[1]):
-            summ = summarize(*heldout.decode(walks[name]), test_sets[name].bfs, seed)
+            summ = summarize(*heldout.decode(walks[name]), test_sets[name].bfs, seed, heldout.LONG_BUCKETS)
             row[name] = {
                 "trained_on": name == cell.size,
                 **{k: summ[k] for k in ("success", "optimal", "length_ratio", "hazard")},
                 "per_seed_success": summ["per_seed"]["success"],
+                "by_length": [{k: b[k] for k in ("bucket", "lo", "hi", "maps", "success")} for b in summ["buckets"]],
             }
         out.setdefault(cell.size, {})[cell.algorithm] = row
     return out
@@ -115,6 +116,7 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
             "lr": settings.lr,
             "lr_decay_to": settings.lr_decay_to,
             "keep_best": settings.keep_best,
+            "plan": list(settings.plan),
             "train_freq": {size_name(sh): train_freq_for(sh) for sh in settings.sizes},
             "target_env_steps": TARGET_ENV_STEPS,
             "eps_fraction": EPS_FRACTION,
@@ -133,6 +135,18 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
         name: _test_set_entry(name, ts, settings) for name, ts in test_sets.items() if name not in trained_sizes
     }
     doc["size_generalization"] = size_generalization(cells, results, cross, test_sets, settings.seed)
+    for cell in cells:  # the fixed-map agent on held-out maps of its size, when only scored there
+        data = results.get(cell.hash)
+        if cell.kind != "paper" or data is None:
+            continue
+        for name, walks in data["evaluation"].items():
+            if name in doc["eval_sizes"]:
+                entry = doc["eval_sizes"][name]["baselines"].setdefault("paper_fixed_map", {})
+                entry[cell.algorithm] = {
+                    **summarize(*heldout.decode(walks), test_sets[name].bfs, settings.seed),
+                    "own_map_success": float(np.mean(data["own_map"]["success"])),
+                    "own_map_optimal": float(np.mean(data["own_map"]["optimal"])),
+                }
     for name, ts in test_sets.items():
         if name not in trained_sizes:
             continue
@@ -206,6 +220,16 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
                     },
                     "paths": data["evaluation"][name]["paths"],
                     "total_steps": cell.config.total_steps,
+                    "timing": data["timing"],
+                }
+            elif cell.kind == "imitation" and cell.size == name:
+                s, h, length = heldout.decode(data["evaluation"][name])
+                entry["baselines"]["imitation"] = {
+                    **summarize(s, h, length, ts.bfs, settings.seed),
+                    "updates": cell.identity["updates"],
+                    "maps_per_update": cell.identity["maps_per_update"],
+                    "final_accuracy": ci([row[-1] for row in data["curves"]["accuracy"]]),
+                    "paths": data["evaluation"][name]["paths"],
                     "timing": data["timing"],
                 }
             elif cell.kind == "paper" and name in data["evaluation"]:

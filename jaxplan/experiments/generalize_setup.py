@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLANNING_NETWORKS
+from jaxplan.config import ALIASES, DQN_ALGORITHMS, PLAN_OPTIONS, PLANNING_NETWORKS
 from jaxplan.config_io import coerce
 from jaxplan.env.random_maps import distribution_problems, make_distribution, random_map_shape
 from jaxplan.errors import UsageError, one_line
@@ -23,11 +23,11 @@ PROG = "generalize.py"
 # its goal map's prior), so cells of an earlier version train again.
 SCHEMA = "jaxplan.generalize/4"
 ALGORITHMS = DQN_ALGORITHMS  # the tabular learner has no observation of a new map
-DEFAULT_SIZES = ("5x5", "8x8")
+DEFAULT_SIZES = ("8x8",)
 DEFAULT_SEEDS = 4  # the issue's bar is over 4 seeds (more seeds, tighter intervals: --seeds 8)
 # Sizes every planning network is also scored on, never trained on (size generalization),
 # less any size the run trains on; --eval-sizes replaces them (none: no such scoring).
-DEFAULT_EVAL_SIZES = ("16x16", "24x24")
+DEFAULT_EVAL_SIZES = ("5x5", "12x12", "16x16", "24x24", "32x32", "64x64")
 DEFAULT_TEST_MAPS = 1000
 DEFAULT_OUT = "results/generalize"
 DEFAULT_WALLS = 0.2
@@ -57,6 +57,9 @@ RECIPE: dict[str, Any] = dict(
     keep_best=False,
     lr_decay_to=1.0,
 )
+# The value propagation network's options for maps larger than trained on (config ``plan_*``;
+# ``--plan`` picks others): docs/results/2026-12-25-any-size.md has each one's ablation row.
+PLAN = ("scale_free", "goal_gate", "wall_gate", "fixed_point")
 TARGET_ENV_STEPS = 8_000  # env steps between hard target copies (target_period * train_freq)
 # A small penalty for bumping into a wall or the border: the optimal policy is unchanged (a
 # shortest path never bumps) and a stuck greedy walk stops looking safe (MLP, 5x5: +0.07 held-out
@@ -65,7 +68,10 @@ SHAPING = dict(reward_bump=-0.05, reward_step=0.0)
 ROWS = 40  # metrics rows per training run (curve resolution)
 EPS_FRACTION = 1.0  # share of the training steps over which epsilon anneals
 CHUNKS = 8  # compiled chunks per training run: the progress bar moves (and loggers write) between them
-QUICK = dict(seeds=2, test_maps=100, sizes=("5x5",), steps=6_000, rows=5, hidden=(32,))
+QUICK = dict(seeds=2, test_maps=100, sizes=("5x5",), steps=6_000, rows=5, hidden=(32,), imitation_updates=20)
+# The imitation baseline (``training.imitation``): the DQN agent's network trained on BFS-optimal
+# actions, this many updates of ``imitation.MAPS_PER_UPDATE`` fresh training maps each.
+IMITATION_UPDATES = 2_000
 
 
 def train_freq_for(shape: tuple[int, int]) -> int:
@@ -76,7 +82,7 @@ def train_freq_for(shape: tuple[int, int]) -> int:
 def default_steps(shape: tuple[int, int]) -> int:
     """Env steps per training run (prefill included) for maps of ``shape``: what fits the whole
     default run in well under 30 minutes on a loaded 2-core CPU."""
-    table = {(5, 5): 150_000, (8, 8): 500_000}
+    table = {(5, 5): 150_000, (8, 8): 300_000}
     h, w = shape
     return table.get((h, w), int(round(2_000 * h * w, -4)))
 
@@ -111,6 +117,8 @@ class Settings:
     lr: float = RECIPE["lr"]
     lr_decay_to: float = RECIPE["lr_decay_to"]
     keep_best: bool = RECIPE["keep_best"]
+    plan: tuple[str, ...] = PLAN  # mvprop's options on (``PLAN_OPTIONS`` less the ``plan_`` prefix)
+    imitation_updates: int = IMITATION_UPDATES  # 0: no imitation baseline
     rows: int = ROWS
     out: str = DEFAULT_OUT
     quick: bool = False
@@ -128,6 +136,7 @@ class Settings:
         d["mix_from"] = None if self.mix_from is None else size_name(self.mix_from)
         d["hidden"] = list(self.hidden)
         d["algorithms"] = list(self.algorithms)
+        d["plan"] = list(self.plan)
         return d
 
 
@@ -146,7 +155,7 @@ def training_map(shape: tuple[int, int], settings: Settings) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Train on a stream of random maps, score on held-out maps against BFS.")
     p.add_argument("--algorithms", default=None, help=f"comma list among {','.join(ALGORITHMS)} (default all four)")
-    p.add_argument("--sizes", default=None, help="comma list of map sizes HxW (default 5x5,8x8; --quick 5x5)")
+    p.add_argument("--sizes", default=None, help="comma list of map sizes HxW (default 8x8; --quick 5x5)")
     p.add_argument(
         "--eval-sizes",
         default=None,
@@ -168,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int_at_least(2),
         default=None,
         help="env steps per training run, prefill included, rounded to whole metrics rows"
-        " (default per size: 5x5 150000, 8x8 500000)",
+        " (default per size: 5x5 150000, 8x8 300000)",
     )
     p.add_argument("--walls", type=probability, default=DEFAULT_WALLS, help="wall density (default 0.2)")
     p.add_argument("--hazards", type=probability, default=DEFAULT_HAZARDS, help="hazard density (default 0.1)")
@@ -203,6 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="score each seed's network at its best metrics row on the validation maps, not its last"
         " (the last row's is scored beside it)",
     )
+    p.add_argument(
+        "--plan",
+        default=None,
+        help=f"comma list of the mvprop network's options among {','.join(PLAN)} (default all; none: the"
+        " network of 2026-12-18)",
+    )
     p.add_argument("--rows", type=int_at_least(1), default=None, help=f"metrics rows per run (default {ROWS})")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument(
@@ -210,6 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int_at_least(0), default=0, help="base random seed of the training runs")
     p.add_argument("--no-baseline", action="store_true", help="skip the paper's fixed-map agent")
+    p.add_argument(
+        "--imitation-updates",
+        type=int_at_least(0),
+        default=None,
+        help="updates of the imitation baseline (the DQN agent's network trained on BFS-optimal actions,"
+        f" planning networks only; default {IMITATION_UPDATES}, --quick {QUICK['imitation_updates']}; 0: none)",
+    )
     add_jax_flags(p)
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return p
@@ -265,6 +287,26 @@ def parse_args(argv: list[str] | None = None) -> Settings:
                     f"--mix-from: {size_name(mix_from)} is larger than --sizes {size_name(shape)} on some side;"
                     " rule: the mix runs from it up to each trained size, so give a size no larger than every one"
                 )
+    if a.plan is None:
+        plan = PLAN if a.network == "mvprop" else ()
+    elif a.plan.strip().lower() == "none":
+        plan = ()
+    else:
+        plan = names(a.plan, "--plan", PLAN, {})
+        if a.network != "mvprop":
+            raise UsageError(
+                f"--plan: {a.plan!r} with --network {a.network}; rule: options of mvprop; fix: --plan none"
+            )
+    updates = a.imitation_updates
+    if updates is None:
+        updates = QUICK["imitation_updates"] if q else IMITATION_UPDATES
+    if a.network not in PLANNING_NETWORKS:
+        if a.imitation_updates:
+            raise UsageError(
+                f"--imitation-updates: {a.imitation_updates} with --network {a.network}; rule: the imitation"
+                " baseline plans over the whole grid (--network mvprop or vin); fix: --imitation-updates 0"
+            )
+        updates = 0
     settings = Settings(
         algorithms=names(a.algorithms, "--algorithms", ALGORITHMS, ALIASES) if a.algorithms else ALGORITHMS,
         sizes=sizes,
@@ -281,6 +323,8 @@ def parse_args(argv: list[str] | None = None) -> Settings:
         lr=a.lr,
         lr_decay_to=a.lr_decay_to,
         keep_best=a.keep_best,
+        plan=plan,
+        imitation_updates=updates,
         rows=a.rows or (QUICK["rows"] if q else ROWS),
         out=a.out,
         quick=q,
@@ -326,6 +370,8 @@ def training_config(algorithm: str, shape: tuple[int, int], settings: Settings):
         lr=settings.lr,
         lr_decay_to=settings.lr_decay_to,
         keep_best=settings.keep_best,
+        # mvprop's options (``Settings(network=...)`` made in code keeps the default ``plan``)
+        **{f: m in settings.plan and settings.network == "mvprop" for f, m in PLAN_OPTIONS.items()},
         total_steps=total,
         log_every=log_every,
         train_freq=freq,

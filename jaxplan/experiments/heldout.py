@@ -31,11 +31,17 @@ from jaxplan.training.sources import map_source
 
 TEST_SEED = 60_601  # key of the held-out maps (the trainer's validation maps use EVAL_MAPS_SEED)
 LEAK_CHECK_MAPS = 20_000
+# At most this many cells of training maps per leak check (20,000 maps up to 24x24, then fewer:
+# 11,250 of 32x32, 2,812 of 64x64, where drawing 20,000 took ~2.5 minutes); every map drawn is
+# checked, and the reserved (start, goal) pairs keep the splits apart by construction.
+LEAK_CHECK_CELLS = 20_000 * 24 * 24
 RANDOM_WALKS = 8  # random-policy walks per map (the "seeds" of that baseline's intervals)
 GALLERY_QUANTILES = (0.3, 0.6, 0.85, 1.0)  # BFS-length quantiles of the gallery maps, per size
 N_BOOT = fmt_.BOOT  # bootstrap resamples (the one count, stats.DEFAULT_BOOT)
 # Difficulty buckets by BFS length from the start: [lo, hi] moves (hi None: and longer).
 BUCKETS = ((1, 2), (3, 4), (5, 6), (7, 9), (10, 13), (14, None))
+# The same for the size-generalization table, up to the longest paths of 64x64 maps (~120 moves).
+LONG_BUCKETS = ((1, 9), (10, 19), (20, 39), (40, 59), (60, 89), (90, None))
 
 
 def make_test_set(shape, n: int, walls: float, hazards: float, seed: int = TEST_SEED) -> MapSet:
@@ -85,9 +91,17 @@ def reserved_pairs(shape, start, goal) -> np.ndarray:
     return np.asarray(held_out_pair(s, g, h * w))
 
 
-def leak_check(config, dist, test: MapSet, n_train: int = LEAK_CHECK_MAPS, seed: int = 1) -> dict:
-    """Draw ``n_train`` training maps with the trainer's generator and compare with the test set;
-    the same for the trainer's validation maps (scored every row; what ``keep_best`` chooses by)."""
+def leak_check_maps(shape) -> int:
+    """Training maps a leak check draws on ``shape`` maps: ``LEAK_CHECK_MAPS``, fewer past
+    ``LEAK_CHECK_CELLS`` cells in all."""
+    return min(LEAK_CHECK_MAPS, LEAK_CHECK_CELLS // (shape[0] * shape[1]))
+
+
+def leak_check(config, dist, test: MapSet, n_train: int | None = None, seed: int = 1) -> dict:
+    """Draw ``n_train`` training maps (default ``leak_check_maps`` of the test set's size) with the
+    trainer's generator and compare with the test set; the same for the trainer's validation maps
+    (scored every row; what ``keep_best`` chooses by)."""
+    n_train = leak_check_maps(test.shape) if n_train is None else n_train
     train = MapSet.from_params(draw_training_maps(config, dist, n_train, seed))
     return leak_report(train, MapSet.from_params(validation_maps(config, dist)), test)
 
@@ -179,8 +193,9 @@ def bucket_label(lo: int, hi: int | None) -> str:
     return f"{lo}+" if hi is None else (f"{lo}" if lo == hi else f"{lo}-{hi}")
 
 
-def summarize(success, hazard, length, bfs, seed: int = 0) -> dict:
-    """Per-seed rates and their 95% bootstrap intervals over seeds, overall and by BFS length."""
+def summarize(success, hazard, length, bfs, seed: int = 0, buckets=BUCKETS) -> dict:
+    """Per-seed rates and their 95% bootstrap intervals over seeds, overall and by BFS length
+    (``buckets``: [lo, hi] moves, hi None: and longer)."""
     bfs = np.asarray(bfs)
     rates = per_seed_rates(success, hazard, length, bfs)
     out: dict[str, Any] = {
@@ -188,7 +203,7 @@ def summarize(success, hazard, length, bfs, seed: int = 0) -> dict:
         **{k: ci(r, seed) for k, r in rates.items()},
         "buckets": [],
     }
-    for lo, hi in BUCKETS:
+    for lo, hi in buckets:
         mask = (bfs >= lo) & (bfs <= (hi if hi is not None else bfs.max(initial=0)))
         if not mask.any():
             continue

@@ -34,6 +34,10 @@ def best_paper(entry: dict) -> tuple[str, dict] | None:
 def with_baselines(entry: dict) -> list[tuple[str, dict, str, str]]:
     """(label, summary, color, marker) of every algorithm and baseline of one size."""
     rows = [(alg_label(a), s, alg_color(a), "o") for a, s in entry["algorithms"].items()]
+    if "imitation" in entry["baselines"]:
+        rows.append(
+            (f"{alg_label('imitation')} (same network)", entry["baselines"]["imitation"], alg_color("imitation"), "D")
+        )
     rw = entry["baselines"]["random_walk"]
     rows.append((f"random policy ({rw['env_limit']['max_steps']}-step limit)", rw["env_limit"], "0.5", "s"))
     rows.append((f"random policy ({rw['hw_limit']['max_steps']}-step limit)", rw["hw_limit"], "0.75", "s"))
@@ -279,6 +283,14 @@ def _anchor_lines(doc: dict) -> list[str]:
             rows.append([f"this run: {alg_label(b['algorithm'])} ({doc['recipe']['network']})"])
             rows[-1] += ["reward alone (DQN family)", name]
             rows[-1].append(f"{pct(b['success'])} success, {pct(e['algorithms'][b['algorithm']]['optimal'])} optimal")
+        if "imitation" in e["baselines"]:
+            im = e["baselines"]["imitation"]
+            rows.append([f"this run: {alg_label('imitation')} ({doc['recipe']['network']})"])
+            rows[-1] += [
+                "imitation of shortest paths",
+                name,
+                f"{pct(im['success'])} success, {pct(im['optimal'])} optimal",
+            ]
     head = ["agent", "trained by", "map size", "reported"]
     return ["## Published anchors (another training regime)", "", *fmt_.table_lines(head, rows), ""]
 
@@ -311,7 +323,9 @@ def _size_generalization_lines(doc: dict) -> list[str]:
         "## Size generalization",
         "",
         "Each trained agent, with the same parameters, on the held-out maps of every size (the network plans over"
-        " whatever grid it is given, H+W+4 steps); **bold** where it trained. Cells: success % [95% CI over seeds]"
+        " whatever grid it is given, "
+        + ("to the fixed point of its propagation" if "fixed_point" in doc["recipe"].get("plan", ()) else "H+W+4 steps")
+        + "); **bold** where it trained. Cells: success % [95% CI over seeds]"
         " and, in brackets, the mean path length / BFS where reached. Sizes only scored, never trained on: "
         + (", ".join(doc.get("eval_sizes", {})) or "none")
         + ".",
@@ -327,6 +341,10 @@ def _size_generalization_lines(doc: dict) -> list[str]:
                 cells.append(f"**{text}**" if r and r["trained_on"] else text)
             rows.append([trained_label(doc, size), alg_label(alg), *cells])
     rows.append(["", "random walk (H*W moves)", *(pct(walk[n]["success"]) for n in names)])
+    papers = {n: best_paper(doc["sizes"].get(n) or doc["eval_sizes"][n]) for n in names}
+    if any(papers.values()):
+        row = [pct(p[1]["success"]) + f" ({alg_label(p[0])})" if p else fmt_.MISSING for p in papers.values()]
+        rows.append(["paper-5x5", "paper's fixed-map agent (its best)", *row])
     lines += fmt_.table_lines(["trained on", "algorithm", *names], rows)
     per_seed = [
         f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(percent(v) for v in r["per_seed_success"])
@@ -335,7 +353,36 @@ def _size_generalization_lines(doc: dict) -> list[str]:
         for n, r in row.items()
         if not r["trained_on"]
     ]
-    return [*lines, "", "Per seed (success): " + "; ".join(per_seed) + ".", ""]
+    return [*lines, "", "Per seed (success): " + "; ".join(per_seed) + ".", "", *_length_lines(doc)]
+
+
+def _length_lines(doc: dict) -> list[str]:
+    """Success by BFS length from the start, every trained agent on every size it was scored on."""
+    sg = doc.get("size_generalization") or {}
+    labels: list[str] = []
+    rows = []
+    for size, by_alg in sg.items():
+        for alg, row in by_alg.items():
+            for n in scored_sizes(doc):
+                r = row.get(n)
+                if r is None or "by_length" not in r:
+                    continue
+                got = {b["bucket"]: b for b in r["by_length"]}
+                labels += [b for b in got if b not in labels]
+                rows.append((trained_label(doc, size), alg_label(alg), n, got))
+    if not rows:
+        return []
+    table = [
+        [t, a, n, *(f"{pct(g[b]['success'])} ({g[b]['maps']})" if b in g else fmt_.MISSING for b in labels)]
+        for t, a, n, g in rows
+    ]
+    head = ["trained on", "agent", "held-out size", *(f"BFS {b}" for b in labels)]
+    return [
+        "Success by BFS length from the start (maps in brackets; `by_length.png`):",
+        "",
+        *fmt_.table_lines(head, table),
+        "",
+    ]
 
 
 def summary_markdown(doc: dict) -> str:
@@ -368,7 +415,9 @@ def summary_markdown(doc: dict) -> str:
             " frame, the rest walls (`map='random-hxw-HxW'`, split 'train')"
         )
         + f"; observation `grid` (wall, hazard, goal, agent planes) into a"
-        f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}; Adam lr {doc['recipe']['lr']}"
+        f" `{doc['recipe']['network']}` Q-network, hidden {doc['recipe']['hidden']}"
+        + (f" (plan options: {', '.join(doc['recipe']['plan'])})" if doc["recipe"].get("plan") else "")
+        + f"; Adam lr {doc['recipe']['lr']}"
         + (
             f" (a cosine down to {doc['recipe']['lr_decay_to']:g}x of it over the run),"
             if doc["recipe"].get("lr_decay_to", 1.0) < 1.0
@@ -440,7 +489,10 @@ def summary_markdown(doc: dict) -> str:
         "- `heldout.png`: held-out success, shortest-path and hazard rates of every agent.",
         "- `gallery.png`: held-out maps with the planned greedy paths.",
         *(
-            ["- `size_generalization.png`: held-out success against map size."]
+            [
+                "- `size_generalization.png`: held-out success against map size.",
+                "- `by_length.png`: held-out success by BFS length, every size scored.",
+            ]
             if "size_generalization.png" in doc.get("figures", [])
             else []
         ),

@@ -268,3 +268,41 @@ def figure_size_generalization(path: Path, doc: dict) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def figure_by_length(path: Path, doc: dict) -> Path:
+    """Held-out success by BFS length from the start, one panel per scored size, one line per
+    trained agent (the imitation baseline included)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = scored_sizes(doc)
+    cols = min(4, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), layout="constrained", squeeze=False)
+    for ax in axes.flat[len(names) :]:
+        ax.set_visible(False)
+    styles = ("-", "--", ":", "-.")
+    for ax, n in zip(axes.flat, names, strict=False):
+        for i, (size, by_alg) in enumerate(doc["size_generalization"].items()):
+            for alg, row in by_alg.items():
+                buckets = (row.get(n) or {}).get("by_length") or []
+                if not buckets:
+                    continue
+                v = [b["success"]["value"] or 0.0 for b in buckets]
+                label = f"{alg_label(alg)}, trained on {trained_label(doc, size)}"
+                ax.plot(range(len(v)), v, marker="o", ms=3, color=alg_color(alg), ls=styles[i % 4], label=label)
+                ax.set_xticks(range(len(v)))
+                ax.set_xticklabels([b["bucket"] for b in buckets], fontsize=7, rotation=45)
+        ax.set_title(f"held-out {n}", fontsize=9)
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("BFS length from the start", fontsize=8)
+    for row in axes:
+        row[0].set_ylabel("reaches the goal (mean over seeds)", fontsize=8)
+    axes.flat[len(names) - 1].legend(fontsize=6)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -51,6 +51,7 @@ COLORS = {
     "dueling": "tab:green",
     "double_dueling": "tab:red",
     "tabular": "0.45",
+    "imitation": "tab:brown",
 }
 LABELS = {
     "dqn": "DQN",
@@ -58,6 +59,7 @@ LABELS = {
     "dueling": "Dueling DQN",
     "double_dueling": "Improved DQN (Double + Dueling)",
     "tabular": "Tabular Q-learning",
+    "imitation": "imitation of BFS actions",
 }
 
 

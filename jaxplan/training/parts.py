@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 import optax
 
 from jaxplan.agents.networks import make_network
-from jaxplan.config import Config
+from jaxplan.config import PLAN_OPTIONS, Config
 from jaxplan.env import observation_shape
 from jaxplan.training.sources import MapSource, map_source
 
@@ -50,5 +50,6 @@ def parts(config: Config) -> Parts:
         v_max=config.v_max,
         noisy_sigma=config.noisy_sigma if config.noisy else 0.0,
         layer_norm=config.layer_norm,
+        plan={module: getattr(config, field) for field, module in PLAN_OPTIONS.items()},
     )
     return Parts(network, optimizer(config), map_source(config), obs_shape)
