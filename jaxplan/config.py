@@ -152,7 +152,8 @@ class Config:
     q_lambda: float = 0.65  # PQN: lambda of the Q(lambda) returns (0: one-step targets)
     layer_norm: bool = False  # LayerNorm before each hidden layer's ReLU (PQN's network; mlp and cnn)
     # The value propagation network's (mvprop's) plan and readout, for maps larger than trained on
-    # (agents.planners.ValuePropagationNetwork has each one's why):
+    # (agents.planners.ValuePropagationNetwork has each one's why; its plan_readout and cell_prior
+    # are module fields, always on):
     plan_scale_free: bool = False  # the Q head reads v relative to its neighbourhood's max m, scaled by m
     plan_goal_gate: bool = False  # the goal map is 0 off the goal (no floor under the plan's values)
     plan_wall_gate: bool = False  # the propagation is 0 on walls and hazards (no value leaks through them)

@@ -147,7 +147,7 @@ def make_network(
 ) -> nn.Module:
     """The module for a config's ``network`` field (``"mlp"``, ``"cnn"``, ``"vin"``, ``"mvprop"`` or
     ``"table"``); the C51 head (``num_atoms`` > 1), noisy layers (``noisy_sigma`` > 0) and
-    LayerNorm are for the MLP and CNN only; ``plan`` (``scale_free``, ``goal_gate``,
+    LayerNorm are for the MLP and CNN only; ``plan`` (``scale_free``, ``goal_gate``, ``wall_gate``,
     ``fixed_point``: ``ValuePropagationNetwork``'s fields) for the value propagation network only."""
     if any((plan or {}).values()) and network != "mvprop":
         raise ValueError(f"network: {network!r} has no plan options {sorted(plan or {})}; rule: network mvprop")

@@ -17,7 +17,8 @@ from jaxplan.agents.value_iteration import value_iteration
 
 VALUE_FLOOR = 1e-6  # value propagation network: the smallest divisor of the relative values (v is 0 far from a goal)
 # The same with ``scale_free``: values fall to ~0.9 ** 120 ~ 3e-6 on 64x64 maps, and the gradient
-# of a division holds the divisor's square (float32: 1e-38 and up, so no lower than ~1e-19).
+# of a division holds the divisor's square (float32: 1e-38 and up, so no lower than ~1e-19). So
+# the readout is scale-free for paths of up to ~390 moves at propagation 0.9 (0.9 ** 390 ~ 1e-18).
 SCALE_FREE_FLOOR = 1e-18
 VIN_CHANNELS = 8  # value iteration network: Q channels per cell (max-pooled into V)
 # Set (to anything but 0) for the value iteration network's plain reference steps: a switch for
@@ -153,7 +154,9 @@ def max_propagation(
 ) -> chex.Array:
     """goal, propagation (N, H, W), both in [0, 1] -> v (N, H, W) in [0, 1]: from ``v = goal``,
     ``iterations`` steps of ``v <- max(v, max_k goal + propagation * (v_k - goal))`` over the four
-    neighbours ``k`` (up, down, left, right; zero outside the map) of every cell.
+    neighbours ``k`` (up, down, left, right; zero outside the map) of every cell. With
+    ``fixed_point`` the steps run in a ``lax.while_loop`` that stops once a step changes nothing
+    (still at most ``iterations``): the same ``v``, bitwise, forward only (no reverse-mode gradient).
 
     Each step is a convex combination and a max, so ``v`` stays in [0, 1] and never decreases
     however many steps run; with ``propagation = gamma`` on free cells, 0 on walls and hazards
@@ -232,8 +235,9 @@ class ValuePropagationNetwork(nn.Module):
     # Initial logits before the cell's own path: propagation sigmoid(2.2) = 0.90 (the recipe's
     # discount), so values carry across the map; goal map sigmoid(-8) = 3e-4 off the goal. Each
     # cell's value is at least (1 - propagation) * goal, so the goal map off the goal is a floor
-    # under which a plan cannot reach: at sigmoid(-3) = 0.05 (before) it stopped values ~30 moves
-    # from the goal (0.9 ** 30 ~ 0.005 ~ 0.1 * 0.05), at 3e-4 ~80.
+    # under which a plan cannot reach: 0.1 * 0.05 = 0.005 ~ 0.9 ** 50 at sigmoid(-3) = 0.05 (before;
+    # its cell-to-cell noise stopped walks ~30 moves out), 0.1 * 3e-4 ~ 0.9 ** 100 at 3e-4
+    # (``goal_gate`` removes the floor).
     propagation_logit: float = 2.2
     goal_logit: float = -8.0
     # A direct (linear) path from each cell's own (wall, hazard, goal) to the two logits, its

@@ -9,10 +9,11 @@ and is scored on a fixed, seeded, held-out set of maps against the exact BFS opt
 Usage::
 
     python experiments/generalize.py [--algorithms dqn,double,dueling,double_dueling]
-        [--sizes 5x5,8x8] [--seeds 4] [--steps N] [--walls 0.2] [--hazards 0.1]
+        [--sizes 8x8] [--seeds 4] [--steps N] [--walls 0.2] [--hazards 0.1]
         [--test-maps 1000] [--network vin] [--hidden 64] [--out results/generalize]
-        [--eval-sizes 16x16,24x24] [--lr 1e-3] [--lr-decay-to 1] [--keep-best] [--quick] [--seed 0]
-        [--workers 2] [--no-baseline]
+        [--eval-sizes 5x5,12x12,16x16,24x24,32x32,64x64] [--plan scale_free,goal_gate,wall_gate,fixed_point]
+        [--lr 1e-3] [--lr-decay-to 1] [--keep-best] [--quick] [--seed 0]
+        [--workers 2] [--no-baseline] [--imitation-updates 2000]
         [--cache-dir DIR | --no-cache]
 
 What it does, step by step, and what it writes: docs/experiments.md ("Generalization"). The
@@ -227,9 +228,8 @@ def run_imitation_cell(cell: Cell, settings: Settings, ts: MapSet) -> tuple[dict
     held-out maps; returns its results and parameters (leading seed axis), as ``run_random_cell``."""
     cfg = cell.config
     t0 = time.perf_counter()
-    result = imitation.train_imitation(
-        cfg, training_distribution(cfg), cell.identity["updates"], settings.seeds, settings.seed
-    )
+    updates, maps = cell.identity["updates"], cell.identity["maps_per_update"]
+    result = imitation.train_imitation(cfg, training_distribution(cfg), updates, settings.seeds, settings.seed, maps)
     jax.block_until_ready(result.loss)
     train_s = time.perf_counter() - t0
     ev = evaluation.score_seeds_on_maps(cfg, result.params, ts.params(), heldout.gallery_indices(ts.bfs))

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxplan.config import PLAN_OPTIONS
 from jaxplan.env.mapset import MapSet
 from jaxplan.experiments import heldout
 from jaxplan.experiments.generalize_setup import (
@@ -102,6 +103,12 @@ def size_generalization(cells, results, cross, test_sets, seed: int) -> dict:
     return out
 
 
+def applied_plan(settings: Settings) -> list[str]:
+    """The mvprop options the run's training configs have on (none for other networks)."""
+    cfg = training_config(settings.algorithms[0], settings.sizes[0], settings)
+    return [module for field, module in PLAN_OPTIONS.items() if getattr(cfg, field)]
+
+
 def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict:
     """results.json's content from the cells' results, the size-generalization scores (``cross``:
     ``{CrossScore: its results}``) and the baselines."""
@@ -116,7 +123,7 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
             "lr": settings.lr,
             "lr_decay_to": settings.lr_decay_to,
             "keep_best": settings.keep_best,
-            "plan": list(settings.plan),
+            "plan": applied_plan(settings),
             "train_freq": {size_name(sh): train_freq_for(sh) for sh in settings.sizes},
             "target_env_steps": TARGET_ENV_STEPS,
             "eps_fraction": EPS_FRACTION,

@@ -292,7 +292,7 @@ def parse_args(argv: list[str] | None = None) -> Settings:
     elif a.plan.strip().lower() == "none":
         plan = ()
     else:
-        plan = names(a.plan, "--plan", PLAN, {})
+        plan = names(a.plan, "--plan (or none)", PLAN, {})
         if a.network != "mvprop":
             raise UsageError(
                 f"--plan: {a.plan!r} with --network {a.network}; rule: options of mvprop; fix: --plan none"

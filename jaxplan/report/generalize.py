@@ -344,7 +344,7 @@ def _size_generalization_lines(doc: dict) -> list[str]:
     papers = {n: best_paper(doc["sizes"].get(n) or doc["eval_sizes"][n]) for n in names}
     if any(papers.values()):
         row = [pct(p[1]["success"]) + f" ({alg_label(p[0])})" if p else fmt_.MISSING for p in papers.values()]
-        rows.append(["paper-5x5", "paper's fixed-map agent (its best)", *row])
+        rows.append([doc["baseline_map"], "paper's fixed-map agent (its best)", *row])
     lines += fmt_.table_lines(["trained on", "algorithm", *names], rows)
     per_seed = [
         f"{trained_label(doc, size)} {alg} on {n}: " + ", ".join(percent(v) for v in r["per_seed_success"])
@@ -363,26 +363,17 @@ def _length_lines(doc: dict) -> list[str]:
     rows = []
     for size, by_alg in sg.items():
         for alg, row in by_alg.items():
-            for n in scored_sizes(doc):
-                r = row.get(n)
-                if r is None or "by_length" not in r:
-                    continue
-                got = {b["bucket"]: b for b in r["by_length"]}
+            for n, r in row.items():  # smallest size first
+                got = {b["bucket"]: b for b in r.get("by_length", [])}
                 labels += [b for b in got if b not in labels]
                 rows.append((trained_label(doc, size), alg_label(alg), n, got))
-    if not rows:
-        return []
     table = [
         [t, a, n, *(f"{pct(g[b]['success'])} ({g[b]['maps']})" if b in g else fmt_.MISSING for b in labels)]
         for t, a, n, g in rows
     ]
     head = ["trained on", "agent", "held-out size", *(f"BFS {b}" for b in labels)]
-    return [
-        "Success by BFS length from the start (maps in brackets; `by_length.png`):",
-        "",
-        *fmt_.table_lines(head, table),
-        "",
-    ]
+    intro = "Success by BFS length from the start (maps in brackets; `by_length.png`):"
+    return [intro, "", *fmt_.table_lines(head, table), ""] if labels else []
 
 
 def summary_markdown(doc: dict) -> str:

@@ -9,6 +9,8 @@ Each update draws ``maps_per_update`` fresh maps from the config's training gene
 ``softmax(Q)`` against the set of optimal moves (``-log sum_{a optimal} softmax(Q)_a``: any
 shortest path is right). One ``lax.scan`` over updates, vmapped over seeds; the parameters have
 the reward-trained network's structure, so ``evaluation.score_seeds_on_maps`` scores them.
+The config gives the network (its plan options too), the optimizer and ``lr``, held constant
+(``lr_decay_to`` is for the reward-trained agents' updates).
 """
 
 from __future__ import annotations
