@@ -214,12 +214,15 @@ def test_useful_flops_counted_by_hand():
 def test_the_generalize_workloads_are_make_generalizes_default_cell():
     import dataclasses
 
+    from jaxplan.config import PLAN_OPTIONS
     from jaxplan.experiments.bench import GENERALIZE, VIN, WORKLOADS, bench_config
     from jaxplan.experiments.generalize_setup import Settings, training_config
 
     want = training_config("dqn", (8, 8), Settings())
     assert want.network == "mvprop" and bench_config(GENERALIZE, "random-8x8") == want
-    assert bench_config(VIN, "random-8x8") == dataclasses.replace(want, network="vin")
+    assert want.plan_scale_free and want.plan_fixed_point  # the plan options, on in make generalize
+    off = {field: False for field in PLAN_OPTIONS}  # mvprop's options: none with the VIN
+    assert bench_config(VIN, "random-8x8") == dataclasses.replace(want, network="vin", **off)
     one_row = want.learning_starts + want.log_every  # what the bench runs: one row of the default length
     assert bench_config(GENERALIZE, "random-8x8", total_steps=one_row) == dataclasses.replace(want, total_steps=one_row)
     assert {w[1] for w in WORKLOADS if w[2] == GENERALIZE} == {"train"}
