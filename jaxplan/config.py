@@ -439,7 +439,7 @@ def _head_problems(c: Config) -> list[str]:
         if getattr(c, name) is True and c.network != "mvprop":
             p.append(
                 f"{name}: true with network {c.network!r}; rule: an option of the value propagation network;"
-                f" fix: network=mvprop (or {name}=false)"
+                f" fix: {name}=false (or network=mvprop)"
             )
     if c.distributional is not True or not (_real(c.v_min) and _real(c.v_max) and _real(c.discount)):
         return p

@@ -149,7 +149,8 @@ def test_max_propagation_fixed_point_matches_enough_steps():
 
 @pytest.mark.parametrize("field", ["plan_scale_free", "plan_goal_gate", "plan_wall_gate", "plan_fixed_point"])
 def test_plan_options_are_for_the_value_propagation_network_only(field):
-    with pytest.raises(ValueError, match=rf"{field}: true with network 'mlp'.*fix: network=mvprop"):
+    refused = rf"{field}: true with network 'mlp'.*fix: {field}=false \(or network=mvprop\)"
+    with pytest.raises(ValueError, match=refused):
         Config(**{field: True})
     with pytest.raises(ValueError, match=rf"{field}: 1; rule: true or false"):
         Config(network="mvprop", obs_mode="grid", map="random-8x8", **{field: 1})
