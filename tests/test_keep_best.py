@@ -17,6 +17,8 @@ from jaxplan.presets import preset
 from jaxplan.training import Metrics, loop
 from jaxplan.training.state import Best, Scores
 
+pytestmark = pytest.mark.xdist_group("keep_best")  # one worker: the module's runs (``fixed_pair``) are made once
+
 FIXED = preset(
     "dqn", "default", map="paper-5x5", total_steps=5000, log_every=500, exploring_starts=False, keep_best=False
 )

@@ -9,6 +9,8 @@ from jaxplan import planning
 from jaxplan.env import random_params
 from jaxplan.env.mapset import MapSet
 
+pytestmark = pytest.mark.xdist_group("mapset")  # one worker: the module's maps (``maps``) are drawn once
+
 
 @pytest.fixture(scope="module")
 def maps():

@@ -21,6 +21,8 @@ from jaxplan.training.outcome import (
     streaks,
 )
 
+pytestmark = pytest.mark.xdist_group("outcome")  # one worker: the unstopped run (``unstopped``) is made once
+
 
 def rows_of(**fields) -> Metrics:
     """Metrics of (seeds, rows) zeros (env_steps 100, 200, ...) with ``fields`` set."""
