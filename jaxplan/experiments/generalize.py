@@ -48,6 +48,7 @@ from jaxplan.experiments.generalize_setup import (
     SCHEMA,
     SEEN_MAPS,
     SHAPING,
+    TRAINED_KINDS,
     Settings,
     baseline_config,
     parse_args,
@@ -233,9 +234,9 @@ def run_imitation_cell(cell: Cell, settings: Settings, ts: MapSet) -> tuple[dict
     jax.block_until_ready(result.loss)
     train_s = time.perf_counter() - t0
     ev = evaluation.score_seeds_on_maps(cfg, result.params, ts.params(), heldout.gallery_indices(ts.bfs))
-    every = max(1, cell.identity["updates"] // ROWS_OF_CURVES)
+    every = max(1, updates // ROWS_OF_CURVES)
     curves = {
-        "updates": list(range(every, cell.identity["updates"] + 1, every)),
+        "updates": list(range(every, updates + 1, every)),
         "loss": np.asarray(result.loss)[:, every - 1 :: every].round(5).tolist(),
         "accuracy": np.asarray(result.accuracy)[:, every - 1 :: every].round(5).tolist(),
     }
@@ -267,9 +268,6 @@ class CrossScore:
     @property
     def filename(self) -> str:
         return f"cross-{self.cell.size}-{self.cell.algorithm}-on-{self.on}-{self.hash}.json"
-
-
-TRAINED_KINDS = ("random", "imitation")  # cells that keep their parameters (scored on other sizes too)
 
 
 def cross_plan(cells: list[Cell], test_sets: dict[str, MapSet]) -> list[CrossScore]:

@@ -23,6 +23,7 @@ from jaxplan.experiments.generalize_setup import (
     TARGET_RATIO,
     TARGET_SIZE,
     TARGET_SUCCESS,
+    TRAINED_KINDS,
     Settings,
     max_steps_for,
     size_name,
@@ -86,7 +87,7 @@ def size_generalization(cells, results, cross, test_sets, seed: int) -> dict:
     out: dict[str, dict] = {}
     for cell in cells:
         data = results.get(cell.hash)
-        if cell.kind not in ("random", "imitation") or data is None:
+        if cell.kind not in TRAINED_KINDS or data is None:
             continue
         walks = {cell.size: data["evaluation"][cell.size]}
         walks.update({j.on: d["evaluation"] for j, d in cross.items() if j.cell is cell})
@@ -107,6 +108,16 @@ def applied_plan(settings: Settings) -> list[str]:
     """The mvprop options the run's training configs have on (none for other networks)."""
     cfg = training_config(settings.algorithms[0], settings.sizes[0], settings)
     return [module for field, module in PLAN_OPTIONS.items() if getattr(cfg, field)]
+
+
+def _paper_entry(data: dict, walks: dict, ts: MapSet, seed: int) -> dict:
+    """The fixed-map agent's entry for held-out maps of one size (``walks``: its encoded
+    evaluation there): the held-out summary and its success and optimality on its own map."""
+    return {
+        **summarize(*heldout.decode(walks), ts.bfs, seed),
+        "own_map_success": float(np.mean(data["own_map"]["success"])),
+        "own_map_optimal": float(np.mean(data["own_map"]["optimal"])),
+    }
 
 
 def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict:
@@ -149,11 +160,7 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
         for name, walks in data["evaluation"].items():
             if name in doc["eval_sizes"]:
                 entry = doc["eval_sizes"][name]["baselines"].setdefault("paper_fixed_map", {})
-                entry[cell.algorithm] = {
-                    **summarize(*heldout.decode(walks), test_sets[name].bfs, settings.seed),
-                    "own_map_success": float(np.mean(data["own_map"]["success"])),
-                    "own_map_optimal": float(np.mean(data["own_map"]["optimal"])),
-                }
+                entry[cell.algorithm] = _paper_entry(data, walks, test_sets[name], settings.seed)
     for name, ts in test_sets.items():
         if name not in trained_sizes:
             continue
@@ -240,13 +247,9 @@ def assemble(settings, cells, results, test_sets, stale, devices, cross) -> dict
                     "timing": data["timing"],
                 }
             elif cell.kind == "paper" and name in data["evaluation"]:
-                s, h, length = heldout.decode(data["evaluation"][name])
-                entry["baselines"].setdefault("paper_fixed_map", {})[cell.algorithm] = {
-                    **summarize(s, h, length, ts.bfs, settings.seed),
-                    "own_map_success": float(np.mean(data["own_map"]["success"])),
-                    "own_map_optimal": float(np.mean(data["own_map"]["optimal"])),
-                    "paths": data["evaluation"][name]["paths"],
-                }
+                walks = data["evaluation"][name]
+                paper = {**_paper_entry(data, walks, ts, settings.seed), "paths": walks["paths"]}
+                entry["baselines"].setdefault("paper_fixed_map", {})[cell.algorithm] = paper
         algs = entry["algorithms"]
         if algs:
             best = max(

@@ -37,6 +37,7 @@ FRESH_MAPS = 500  # fresh training-split maps scored (the training distribution,
 FRESH_SEED = 424_242  # training maps drawn to check that none is a held-out map
 TARGET_SIZE = (8, 8)
 BASELINE_MAP = "paper-5x5"  # the fixed-map agent's one map
+TRAINED_KINDS = ("random", "imitation")  # cells that keep their parameters (scored on other sizes too)
 TARGET_SUCCESS = 0.90
 TARGET_RATIO = 1.10
 
