@@ -17,6 +17,15 @@ jax.config.update("jax_compilation_cache_dir", str(TEST_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", TEST_CACHE_MIN_COMPILE_S)
 
 
+def pytest_configure(config):
+    """With ``$JAXPLAN_COMPILE_PROBE`` set, each test's compiles and tracing are written down
+    (``compile_probe.py``)."""
+    from compile_probe import PROBE_ENV, Probe
+
+    if os.environ.get(PROBE_ENV):
+        config.pluginmanager.register(Probe(os.environ[PROBE_ENV]), "jaxplan-compile-probe")
+
+
 @pytest.fixture
 def no_xla_cache():
     """This test compiles every program itself: the session's persistent cache is off while it
