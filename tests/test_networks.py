@@ -428,3 +428,33 @@ def test_the_plain_dueling_switch_gives_the_mean_and_the_same_q(monkeypatch):
     np.testing.assert_allclose(fast, plain, rtol=1e-6, atol=1e-6)
     hlo = jax.jit(module.apply).lower(params, obs).as_text()
     assert "stablehlo.reduce" in hlo  # the mean is a reduce again
+
+
+@pytest.mark.parametrize("width", [4, 10, 32])
+def test_the_small_layer_norm_is_flaxs_up_to_rounding(width, monkeypatch):
+    """``heads.LayerNorm`` (adds over the features, its own backward pass) against flax's
+    ``nn.LayerNorm`` of the same epsilon, picked by ``norm_layer`` up to ``UNROLL_MAX`` features
+    and under vmap: the same parameter tree, values and gradients (in x, scale and bias)."""
+    from jaxplan.agents.heads import LAYER_NORM_EPSILON, PLAIN_LAYER_NORM_ENV, LayerNorm, norm_layer
+
+    assert isinstance(norm_layer(width), LayerNorm) and type(norm_layer(UNROLL_MAX + 1)) is nn.LayerNorm
+    monkeypatch.setenv(PLAIN_LAYER_NORM_ENV, "1")
+    assert type(norm_layer(width)) is nn.LayerNorm  # the reference switch
+    x = flat_draw(jax.random.normal, jax.random.key(1), (3, 5, width)) * 3 + 1
+    ours, flax_norm = LayerNorm(), nn.LayerNorm(epsilon=LAYER_NORM_EPSILON)
+    params = flax_norm.init(KEY, x)
+    assert jax.tree.structure(ours.init(KEY, x)) == jax.tree.structure(params)
+    params = jax.tree.map(lambda v: v + flat_draw(jax.random.normal, jax.random.key(2), v.shape), params)
+    weights = flat_draw(jax.random.normal, jax.random.key(3), x.shape)
+
+    def loss(module):
+        return lambda p, x: jnp.sum(jnp.sin(module.apply(p, x)) * weights)
+
+    got = jax.vmap(ours.apply, (None, 0))(params, x)
+    np.testing.assert_allclose(got, flax_norm.apply(params, x), rtol=1e-5, atol=1e-5)
+    for got, want in zip(
+        jax.tree.leaves(jax.grad(loss(ours), argnums=(0, 1))(params, x)),
+        jax.tree.leaves(jax.grad(loss(flax_norm), argnums=(0, 1))(params, x)),
+        strict=True,
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=2e-5)

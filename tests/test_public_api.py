@@ -37,8 +37,8 @@ PUBLIC = {
     "jaxplan.agents": [
         "NoisyDense", "QNetwork", "QTable", "Replay", "Transition", "categorical_projection",
         "categorical_q_td", "double_q_learning_td", "epsilon_greedy",
-        "epsilon_greedy_uniform", "linear_epsilon", "make_network", "permutation", "q_learning_td", "replay_add",
-        "replay_gather", "replay_init", "replay_sample", "sample_slots", "td_error", "uniform_index",
+        "epsilon_greedy_uniform", "linear_epsilon", "make_network", "noisy_sample", "permutation", "q_learning_td",
+        "replay_add", "replay_gather", "replay_init", "replay_sample", "sample_slots", "td_error", "uniform_index",
         "unit_uniform",
     ],
 }  # fmt: skip

@@ -2,7 +2,7 @@
 epsilon-greedy actor."""
 
 from jaxplan.agents.categorical import categorical_projection, categorical_q_td
-from jaxplan.agents.heads import NoisyDense
+from jaxplan.agents.heads import NoisyDense, noisy_sample
 from jaxplan.agents.losses import double_q_learning_td, q_learning_td, td_error
 from jaxplan.agents.networks import QNetwork, QTable, make_network
 from jaxplan.agents.noise import permutation, uniform_index, unit_uniform
@@ -30,6 +30,7 @@ __all__ = [
     "epsilon_greedy_uniform",
     "linear_epsilon",
     "make_network",
+    "noisy_sample",
     "permutation",
     "q_learning_td",
     "replay_add",

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import chex
 import flax.linen as nn
@@ -19,6 +19,10 @@ NOISE_RNG = "noise"  # the flax RNG stream of the noisy layers' draws; without i
 # Set (to anything but 0) for the dueling head's reference: ``jnp.mean`` and autodiff in place of
 # ``_dueling_combine``'s adds; read when a network is traced, so set it before the process trains.
 PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
+# Set (to anything but 0) for LayerNorm's reference, flax's ``nn.LayerNorm``, in place of
+# ``_small_layer_norm``'s adds; read when a network is traced, as ``PLAIN_DUELING_ENV``.
+PLAIN_LAYER_NORM_ENV = "JAXPLAN_PLAIN_LAYER_NORM"
+LAYER_NORM_EPSILON = 1e-6  # added to the variance; flax's nn.LayerNorm default
 # Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
 # ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
 # both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
@@ -122,6 +126,44 @@ class NoisyDense(nn.Module):
         return _dense_dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ()))) + bias
 
 
+def noisy_sample(params, key: chex.PRNGKey):
+    """``params`` (a network's, flax's nested dicts) with every ``NoisyDense`` layer's kernel and
+    bias replaced by one draw of its noisy weights, ``mu_W + sigma_W * f(e_in) f(e_out)^T`` and
+    ``mu_b + sigma_b * f(e_out)`` (its sigmas kept): applied without the ``NOISE_RNG`` stream,
+    the network computes what it computes with that stream for these e, and every call shares
+    the draw. All layers' e come from one flat ``jax.random.normal``: the layers in ``jax.tree``'s
+    (sorted-name) order, each layer's e_in then e_out, where the stream draws per layer and per
+    call. Gradients reach mu and sigma as through the layer. Without noisy layers: ``params``."""
+    starts: dict[tuple, int] = {}  # each noisy layer's path -> its first entry of e
+    total = 0
+
+    def find(tree, path):
+        nonlocal total
+        if "sigma_kernel" in tree:
+            starts[path] = total
+            total += sum(tree["kernel"].shape)
+            return
+        for name in sorted(tree):
+            if isinstance(tree[name], Mapping):
+                find(tree[name], (*path, name))
+
+    find(params, ())
+    if not starts:
+        return params
+    e = _signed_sqrt(jax.random.normal(key, (total,)))
+
+    def rebuild(tree, path):
+        if path in starts:
+            fan_in, features = tree["kernel"].shape
+            e_in = e[starts[path] : starts[path] + fan_in]
+            e_out = e[starts[path] + fan_in : starts[path] + fan_in + features]
+            kernel = tree["kernel"] + tree["sigma_kernel"] * (e_in[:, None] * e_out[None, :])
+            return {**tree, "kernel": kernel, "bias": tree["bias"] + tree["sigma_bias"] * e_out}
+        return {name: rebuild(v, (*path, name)) if isinstance(v, Mapping) else v for name, v in tree.items()}
+
+    return rebuild(params, ())
+
+
 def small_kernels(params) -> bool:
     """Whether every weight of ``params`` (a pytree of arrays or ``jax.ShapeDtypeStruct``) is a
     vector or a matrix of at most ``SMALL_KERNEL_ENTRIES`` entries: a network of small layers
@@ -211,6 +253,59 @@ def _dueling(value: chex.Array, advantage: chex.Array) -> chex.Array:
     return _dueling_combine(value, advantage)
 
 
+@jax.custom_vjp
+def _small_layer_norm(x: chex.Array, scale: chex.Array, bias: chex.Array) -> chex.Array:
+    """LayerNorm over a short last axis: x (..., F), scale and bias (F,) -> (..., F),
+    ``(x - mean) / sqrt(var + LAYER_NORM_EPSILON) * scale + bias`` with the mean and the variance
+    over F taken as adds (``_sum_last``), no reduce, and the backward pass's sums over F as adds
+    too. Under ``vmap`` XLA:CPU hands each reduction over a few features to YNNPACK, one small
+    call at a time: with ``nn.LayerNorm`` they took about a third of PQN's time on the ``paper``
+    preset's 10-unit layer (measured: docs/results/2026-12-24-pqn.md)."""
+    return _small_layer_norm_fwd(x, scale, bias)[0]
+
+
+def _small_layer_norm_fwd(x, scale, bias):
+    n = x.shape[-1]
+    centred = x - _sum_last(x) / n
+    inv_std = jax.lax.rsqrt(_sum_last(centred * centred) / n + LAYER_NORM_EPSILON)  # (..., 1)
+    normed = centred * inv_std
+    return normed * scale + bias, (normed, inv_std, scale)
+
+
+def _small_layer_norm_bwd(res, g):
+    normed, inv_std, scale = res
+    n = g.shape[-1]
+    g_rows, normed_rows = g.reshape(-1, n), normed.reshape(-1, n)
+    d_normed = g * scale
+    d_x = inv_std * (d_normed - _sum_last(d_normed) / n - normed * (_sum_last(d_normed * normed) / n))
+    return d_x, jnp.sum(g_rows * normed_rows, axis=0), jnp.sum(g_rows, axis=0)
+
+
+_small_layer_norm.defvjp(_small_layer_norm_fwd, _small_layer_norm_bwd)
+
+
+class LayerNorm(nn.Module):
+    """LayerNorm over a short last axis (F <= ``UNROLL_MAX``) by ``_small_layer_norm``: flax's
+    ``nn.LayerNorm`` (its parameters ``scale`` and ``bias``, its epsilon, and so the same
+    parameter tree under the same auto name) up to float rounding. ``norm_layer`` picks it."""
+
+    @nn.compact
+    def __call__(self, x: chex.Array) -> chex.Array:
+        scale = self.param("scale", nn.initializers.ones, (x.shape[-1],))
+        bias = self.param("bias", nn.initializers.zeros, (x.shape[-1],))
+        return _small_layer_norm(x, scale, bias)
+
+
+def norm_layer(width: int, name: str | None = None) -> nn.Module:
+    """The LayerNorm of a ``width``-unit layer: ``LayerNorm`` for ``width <= UNROLL_MAX``, else
+    (or with ``$JAXPLAN_PLAIN_LAYER_NORM`` set to anything but 0: the reference) flax's
+    ``nn.LayerNorm``; both with epsilon ``LAYER_NORM_EPSILON`` and parameters ``scale``, ``bias``."""
+    plain = os.environ.get(PLAIN_LAYER_NORM_ENV, "") not in ("", "0")
+    if plain or width > UNROLL_MAX:
+        return nn.LayerNorm(epsilon=LAYER_NORM_EPSILON, name=name)
+    return LayerNorm(name=name)
+
+
 def q_heads(
     inputs: Sequence[chex.Array],
     hidden: Sequence[int],
@@ -229,7 +324,7 @@ def q_heads(
     streams). With ``num_atoms`` > 1 each Q is C51's logits (..., num_actions, num_atoms) instead
     (dueling combines the logits, as in Rainbow); with ``noisy_sigma`` > 0 every layer is a
     ``NoisyDense`` of that sigma0; with ``layer_norm`` each hidden layer's output is normalised
-    (``nn.LayerNorm``, PQN's network) before its ReLU. Called from a module's compact ``__call__``,
+    (``norm_layer``, PQN's network) before its ReLU. Called from a module's compact ``__call__``,
     so the layers are that module's submodules (Dense_0, ..., q)."""
     kernel_init, bias_init = initializers(init)
 
@@ -244,7 +339,7 @@ def q_heads(
         dense_layer = layer(width, name=name)
         if not layer_norm:
             return dense_layer
-        norm = nn.LayerNorm(name=None if name is None else f"{name}_norm")
+        norm = norm_layer(width, name=None if name is None else f"{name}_norm")
         return lambda x: norm(dense_layer(x))
 
     layers = [normed(width) for width in hidden]

@@ -69,7 +69,7 @@ from jaxplan.training.update import (  # noqa: F401
     learn,
     loss,
     lr_scale,
-    noise_rngs,
+    noisy_params,
     td_errors,
     total_updates,
 )
@@ -78,12 +78,16 @@ from jaxplan.training.xla import compiler_options  # noqa: F401
 # --------------------------------------------------------------------------- pieces
 
 
-def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, StepInfo]:
-    """One epsilon-greedy env step from the uniforms ``u`` (NOISE_PER_STEP,), stored in the buffer."""
+def act(config: Config, state: TrainState, u: chex.Array, params=None) -> tuple[TrainState, StepInfo]:
+    """One epsilon-greedy env step from the uniforms ``u`` (NOISE_PER_STEP,), stored in the buffer,
+    acting with ``params`` (with noisy layers, a draw of them: ``update.noisy_params``); without
+    them ``state.params``, with the noisy layers' draw of this env step."""
     p = parts(config)
     hp, env_params = state.hparams, state.env_params
     eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
-    q = p.network.apply(state.params, state.obs, **noise_rngs(config, state.key, ACT_NOISE, state.env_steps))
+    if params is None:
+        params = noisy_params(config, state.params, state.key, ACT_NOISE, state.env_steps)
+    q = p.network.apply(params, state.obs)
     action = epsilon_greedy_uniform(u[:NOISE_PER_STEP] if config.exploring_starts else u, q, eps)
     # Neither env draws randomness in step (a fixed map resets to its start; random maps come
     # from the pool refilled per row), so ``state.key`` is passed for the contract only.
@@ -115,8 +119,11 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, S
 
 
 def update_cycle(config: Config, state: TrainState, noise: CycleNoise):
-    """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``."""
-    state, steps = jax.lax.scan(functools.partial(act, config), state, noise.act)
+    """``train_freq`` env steps, then one update, with the cycle's pre-drawn ``noise``. With noisy
+    layers the env steps act with one draw of them, resampled every update (as Fortunato et
+    al.'s NoisyNet-DQN)."""
+    params = noisy_params(config, state.params, state.key, ACT_NOISE, state.learn_steps)
+    state, steps = jax.lax.scan(lambda s, u: act(config, s, u, params), state, noise.act)
     state, value = learn(config, state, noise.slots, noise.slot_uniforms)
     return state, (steps, value)
 

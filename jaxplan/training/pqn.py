@@ -41,7 +41,7 @@ from jaxplan.training.greedy import row_metrics
 from jaxplan.training.lanes import as_typed_key
 from jaxplan.training.parts import parts
 from jaxplan.training.state import Best, Metrics, StepInfo, TrainState
-from jaxplan.training.update import ACT_NOISE, ONLINE_NOISE, TARGET_NOISE, noise_rngs, optimizer_step
+from jaxplan.training.update import ACT_NOISE, ONLINE_NOISE, TARGET_NOISE, noisy_params, optimizer_step
 
 
 class RolloutNoise(NamedTuple):
@@ -57,7 +57,7 @@ def apply_flat(config: Config, params, obs: chex.Array, stream: int, state: Trai
     p = parts(config)
     lead = obs.shape[: obs.ndim - len(p.obs_shape)]
     flat = obs.reshape((-1, *p.obs_shape))
-    q = p.network.apply(params, flat, **noise_rngs(config, state.key, stream, state.learn_steps))
+    q = p.network.apply(noisy_params(config, params, state.key, stream, state.learn_steps), flat)
     return q.reshape((*lead, q.shape[-1]))
 
 
@@ -67,7 +67,7 @@ def act(config: Config, state: TrainState, u: chex.Array) -> tuple[TrainState, t
     p = parts(config)
     hp, env_params = state.hparams, cast(EnvParams, state.env_params)  # PQN runs on fixed maps (Config checks)
     eps = linear_epsilon(state.env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
-    q = p.network.apply(state.params, state.obs, **noise_rngs(config, state.key, ACT_NOISE, state.env_steps))
+    q = p.network.apply(noisy_params(config, state.params, state.key, ACT_NOISE, state.env_steps), state.obs)
     action = jax.vmap(epsilon_greedy_uniform, in_axes=(0, 0, None))(u[:, :NOISE_PER_STEP], q, eps)
     # The fixed-map env draws no randomness in step: ``state.key`` is passed for the contract only.
     step = jax.vmap(p.source.env.step, in_axes=(None, 0, 0, None))

@@ -1,7 +1,7 @@
 """One gradient update of the fused loop: the batch's per-example errors (DQN or Double DQN
 targets, one-step or n-step, TD errors or C51's cross-entropies), the loss, uniform or
 prioritized sampling, the optimizer's step and the target update; and the noisy layers' noise
-per forward pass (``noise_rngs``). Pure functions of ``(config, state)``, as in ``loop``."""
+per forward pass (``noisy_params``). Pure functions of ``(config, state)``, as in ``loop``."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from jaxplan.agents.categorical import categorical_mean, categorical_q_td, support
+from jaxplan.agents.heads import noisy_sample
 from jaxplan.agents.losses import td_error, td_loss
 from jaxplan.agents.networks import NOISE_RNG, q_pair
 from jaxplan.agents.replay import (
@@ -38,10 +39,21 @@ ACT_NOISE, ONLINE_NOISE, TARGET_NOISE = 0, 1, 2
 
 def noise_rngs(config: Config, key: chex.PRNGKey, stream: int, count: chex.Array) -> dict[str, Any]:
     """``apply``'s keyword arguments for the noisy layers' draw ``count`` of ``stream``
-    (``ACT_NOISE``, ...) from ``key``: none without noisy layers (then the layers use their means)."""
+    (``ACT_NOISE``, ...) from ``key``: none without noisy layers (then the layers use their means).
+    The RNG-stream form, a draw per layer and per call; the trainer draws with ``noisy_params``."""
     if not config.noisy:
         return {}
     return {"rngs": {NOISE_RNG: jax.random.fold_in(jax.random.fold_in(key, stream), count)}}
+
+
+def noisy_params(config: Config, params, key: chex.PRNGKey, stream: int, count: chex.Array):
+    """``params`` with the noisy layers' draw ``count`` of ``stream`` (``ACT_NOISE``, ...) from
+    ``key`` in their kernels and biases (``heads.noisy_sample``), for ``apply`` without an RNG
+    stream: one draw for every layer and every call with these params. ``params`` themselves
+    without noisy layers."""
+    if not config.noisy:
+        return params
+    return noisy_sample(params, jax.random.fold_in(jax.random.fold_in(key, stream), count))
 
 
 def td_errors(
@@ -64,18 +76,13 @@ def td_errors(
     network = parts(config).network
     if config.distributional:
         network = network.clone(logits=True)
-    online, target = (
-        ({}, {})
-        if key is None
-        else (
-            noise_rngs(config, key, ONLINE_NOISE, count),
-            noise_rngs(config, key, TARGET_NOISE, count),
-        )
-    )
+    if key is not None:
+        params = noisy_params(config, params, key, ONLINE_NOISE, count)
+        target_params = noisy_params(config, target_params, key, TARGET_NOISE, count)
     # (B, 4) each (C51: (B, 4, N) logits), next_obs on obs's maps
-    q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs, **online)
+    q_tm1, q_t_online = q_pair(network, params, batch.obs, batch.next_obs)
     q_t_online = jax.lax.stop_gradient(q_t_online)
-    q_t_target = network.apply(target_params, batch.next_obs, **target)
+    q_t_target = network.apply(target_params, batch.next_obs)
     if isinstance(batch, NStepBatch):
         discount_t = batch.discount
     else:
@@ -86,7 +93,9 @@ def td_errors(
     double = jax.lax.optimization_barrier(hparams.double)
     if config.distributional:
         z = support(config.num_atoms, config.v_min, config.v_max)
-        selector = jnp.where(double, categorical_mean(q_t_online, z), categorical_mean(q_t_target, z))  # (B, 4)
+        # The selector's means of the one net it reads (B, 4): the same values as both nets' means
+        # selected, at half the softmaxes over atoms.
+        selector = categorical_mean(jnp.where(double, q_t_online, q_t_target), z)
         return jax.vmap(categorical_q_td, in_axes=(0, 0, 0, 0, 0, 0, None))(
             q_tm1, batch.action, batch.reward, discount_t, q_t_target, selector, z
         )
