@@ -260,7 +260,7 @@ def _small_layer_norm(x: chex.Array, scale: chex.Array, bias: chex.Array) -> che
     over F taken as adds (``_sum_last``), no reduce, and the backward pass's sums over F as adds
     too. Under ``vmap`` XLA:CPU hands each reduction over a few features to YNNPACK, one small
     call at a time: with ``nn.LayerNorm`` they took about a third of PQN's time on the ``paper``
-    preset's 10-unit layer (measured: docs/results/2026-12-24-pqn.md)."""
+    preset's 10-unit layer (measured: docs/results/2026-12-22-components.md)."""
     return _small_layer_norm_fwd(x, scale, bias)[0]
 
 
