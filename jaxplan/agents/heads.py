@@ -23,6 +23,14 @@ PLAIN_DUELING_ENV = "JAXPLAN_PLAIN_DUELING"
 # ``_small_layer_norm``'s adds; read when a network is traced, as ``PLAIN_DUELING_ENV``.
 PLAIN_LAYER_NORM_ENV = "JAXPLAN_PLAIN_LAYER_NORM"
 LAYER_NORM_EPSILON = 1e-6  # added to the variance; flax's nn.LayerNorm default
+
+
+def switch_on(name: str) -> bool:
+    """Whether the environment variable ``name`` (a reference or debugging switch such as
+    ``PLAIN_DUELING_ENV``) is set to anything but "" or "0"."""
+    return os.environ.get(name, "") not in ("", "0")
+
+
 # Dense kernels of at most SMALL_KERNEL_ENTRIES entries (in x out) take ``_small_matmul``. Under
 # ``vmap`` XLA:CPU runs a dot as one small matmul call per seed and hands reductions to YNNPACK,
 # both slow at these sizes, so ``_small_matmul`` runs each contraction of at most UNROLL_MAX
@@ -247,7 +255,7 @@ def _dueling(value: chex.Array, advantage: chex.Array) -> chex.Array:
     """The dueling head's ``Q = V + (A - mean_a A)``: ``_dueling_combine`` for a short action axis,
     or ``jnp.mean`` and autodiff (the reference) with ``$JAXPLAN_PLAIN_DUELING`` set (to anything
     but 0) or more than ``UNROLL_MAX`` actions. The two agree up to float rounding."""
-    plain = os.environ.get(PLAIN_DUELING_ENV, "") not in ("", "0")
+    plain = switch_on(PLAIN_DUELING_ENV)
     if plain or advantage.shape[-1] > UNROLL_MAX:
         return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
     return _dueling_combine(value, advantage)
@@ -300,7 +308,7 @@ def norm_layer(width: int, name: str | None = None) -> nn.Module:
     """The LayerNorm of a ``width``-unit layer: ``LayerNorm`` for ``width <= UNROLL_MAX``, else
     (or with ``$JAXPLAN_PLAIN_LAYER_NORM`` set to anything but 0: the reference) flax's
     ``nn.LayerNorm``; both with epsilon ``LAYER_NORM_EPSILON`` and parameters ``scale``, ``bias``."""
-    plain = os.environ.get(PLAIN_LAYER_NORM_ENV, "") not in ("", "0")
+    plain = switch_on(PLAIN_LAYER_NORM_ENV)
     if plain or width > UNROLL_MAX:
         return nn.LayerNorm(epsilon=LAYER_NORM_EPSILON, name=name)
     return LayerNorm(name=name)

@@ -4,7 +4,6 @@ networks (``jaxplan.agents.planners``), a Q table, each with an optional dueling
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 import chex
@@ -21,6 +20,7 @@ from jaxplan.agents.heads import (
     initializers,
     q_head,
     small_kernels,
+    switch_on,
 )
 from jaxplan.agents.planners import (
     PLANNERS,
@@ -172,7 +172,7 @@ def make_network(
             )
         return module
     if network == "vin":
-        reference = os.environ.get(VIN_REFERENCE_ENV, "") not in ("", "0")
+        reference = switch_on(VIN_REFERENCE_ENV)
         return ValueIterationNetwork(hidden=tuple(hidden), dueling=dueling, init_scheme=init, reference=reference)
     return QNetwork(
         hidden=tuple(hidden),

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import os
 import threading
 from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
 
+from jaxplan.agents.heads import switch_on
 from jaxplan.agents.networks import small_kernels
 from jaxplan.config import Config
 from jaxplan.training.parts import parts
@@ -58,7 +58,7 @@ def _supported(options: tuple) -> bool:
 def cpu_options(options: dict) -> dict | None:
     """``options`` as ``jax.jit``'s ``compiler_options`` on the CPU backend where this XLA takes
     them; ``None`` (XLA's defaults) on other backends or with ``$JAXPLAN_XLA_DEFAULTS`` set."""
-    if not options or os.environ.get(XLA_DEFAULTS_ENV, "") not in ("", "0"):
+    if not options or switch_on(XLA_DEFAULTS_ENV):
         return None
     if jax.default_backend() != "cpu" or not _supported(tuple(sorted(options.items()))):
         return None
