@@ -38,18 +38,20 @@ def permutation(bits: chex.Array) -> chex.Array:
     ``uniform_index(bits[..., i], i + 1)`` (``bits[..., 0]`` is not used), so every permutation
     is equally likely up to ``uniform_index``'s bias. A scan of n-1 swaps, where an argsort of the
     bits (also a uniform permutation) is a comparison sort that XLA:CPU runs slowly under ``vmap``
-    (docs/results/2026-12-24-pqn.md).
+    (docs/results/2026-12-24-pqn.md). Each swap writes its two positions by ``where`` over the
+    row, which XLA:CPU fuses into one pass, where a scatter at per-row positions is a loop that
+    copies the whole array (docs/results/2026-12-22-components.md).
     """
     chex.assert_type(bits, jnp.uint32)
     n = bits.shape[-1]
     flat = bits.reshape(-1, n)
-    rows = jnp.arange(flat.shape[0])
+    cols = jnp.arange(n, dtype=jnp.int32)
 
     def swap(perm: chex.Array, i: chex.Array) -> tuple[chex.Array, None]:
-        j = uniform_index(flat[:, i], i + 1)
-        here, there = perm[:, i], perm[rows, j]
-        return perm.at[:, i].set(there).at[rows, j].set(here), None
+        j = uniform_index(flat[:, i], i + 1)[:, None]  # (rows, 1)
+        here, there = perm[:, i, None], jnp.take_along_axis(perm, j, axis=1)
+        return jnp.where(cols == i, there, jnp.where(cols == j, here, perm)), None
 
-    start = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), flat.shape)
+    start = jnp.broadcast_to(cols, flat.shape)
     perm, _ = jax.lax.scan(swap, start, jnp.arange(n - 1, 0, -1))
     return perm.reshape(bits.shape)
