@@ -62,24 +62,20 @@ def test_help_does_not_import_jax():
 # --------------------------------------------------------------------------- one-line errors
 
 
-@pytest.mark.parametrize(
-    ("args", "field"),
-    [
-        (["--set", "nosuchkey=1"], "nosuchkey: unknown config key"),
-        (["--set", "lr=abc"], "lr: 'abc' is not a number"),
-        (["--set", "lr=-1"], "lr: -1.0"),
-        (["--map", "nosuchmap"], "map: 'nosuchmap' is not a preset"),
-    ],
-)
-def test_bad_keys_and_values_are_one_line_errors(args, field):
-    proc = jaxplan("train", *args, timeout=120)
-    assert_one_line_error(proc.stderr, field, proc.returncode)
+def test_the_command_gives_the_one_line_error():
+    """The installed ``jaxplan`` command in its own process, as a user meets it."""
+    proc = jaxplan("train", "--set", "nosuchkey=1", timeout=120)
+    assert_one_line_error(proc.stderr, "nosuchkey: unknown config key", proc.returncode)
     assert proc.stdout == ""
 
 
 @pytest.mark.parametrize(
     ("argv", "field"),
     [
+        (["train", "--set", "nosuchkey=1"], "nosuchkey: unknown config key"),
+        (["train", "--set", "lr=abc"], "lr: 'abc' is not a number"),
+        (["train", "--set", "lr=-1"], "lr: -1.0"),
+        (["train", "--map", "nosuchmap"], "map: 'nosuchmap' is not a preset"),
         (["train", "--set", "lerning_rate=1"], "lerning_rate: unknown config key"),
         (["train", "--set", "lrr=1"], "lrr: unknown config key; did you mean lr?"),
         (["train", "--set", "hidden=a,b"], "hidden: 'a,b' is not a list of integers"),
@@ -101,7 +97,7 @@ def test_bad_keys_and_values_are_one_line_errors(args, field):
         ([], "the following arguments are required"),
     ],
 )
-def test_more_one_line_errors_in_process(argv, field, capsys):
+def test_one_line_errors_in_process(argv, field, capsys):
     code = cli.main(argv)
     captured = capsys.readouterr()
     assert_one_line_error(captured.err, field, code)

@@ -267,15 +267,30 @@ def test_results_are_written_atomically(tmp_path):
         (["--map", "random-5x5"], "fixed map"),  # random maps per episode: no single V*
     ],
 )
-def test_bad_flags_give_a_one_line_error_and_exit_2(tmp_path, args, fragment):
+def test_bad_flags_give_a_one_line_error_and_exit_2(tmp_path, args, fragment, capsys):
+    """In this process (every check runs before JAX starts); the script's own process is
+    ``test_the_script_gives_the_one_line_error_and_exit_2``."""
     out = tmp_path / "out"
-    proc = _run(*args, "--out", str(out), timeout=120)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    err = proc.stderr.strip()
+    code = compare_module.main([*args, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 2, captured.out + captured.err
+    _assert_one_line_error(captured.err, fragment)
+    assert not out.exists()
+
+
+def _assert_one_line_error(stderr: str, fragment: str) -> None:
+    err = stderr.strip()
     assert "\n" not in err, err
     assert err.startswith("compare.py: error:"), err
     assert fragment in err, err
-    assert "Traceback" not in proc.stderr
+    assert "Traceback" not in stderr
+
+
+def test_the_script_gives_the_one_line_error_and_exit_2(tmp_path):
+    out = tmp_path / "out"
+    proc = _run("--seeds", "0", "--out", str(out), timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    _assert_one_line_error(proc.stderr, "--seeds")
     assert not out.exists()
 
 
