@@ -1,6 +1,8 @@
 """The map suite (``jaxplan.env.suite``): its files are what the seeded generator gives, every
 map qualifies, and sweeps take the suite by name."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -57,9 +59,11 @@ def test_suite_spec_file_names_the_suite_and_every_preset_map():
 # The suite's learning test: a small part of `make suite` (the 5x5 maps and the 8x8 maps of the
 # commonest budget of at most 50k env steps, DQN and Double DQN, 2 seeds: one program per size,
 # as a map of another budget would be a program of its own), through the sweep as the make
-# target runs it, with nothing set but the map.
+# target runs it, with nothing set but the map and the comparison's stop rule (each call ends
+# once every seed in it is optimal from the start for STOP_ROWS rows and from every free cell).
 SMALL_SUITE_SEEDS = 2
 MIN_OPTIMAL_FROM_START = 0.9  # measured at 4 seeds: 64/64 runs optimal on 5x5, 47/48 on six 8x8 maps
+STOP_ROWS = 10  # compare.STOP_ROWS
 
 
 @pytest.mark.slow
@@ -76,8 +80,13 @@ def test_default_preset_solves_small_suite_maps_with_nothing_set_but_the_map(tmp
     eight = [name for name, budget in budgets.items() if budget == common]
     maps = ["suite-5x5", *eight]
     argv = ["--maps", *maps, "--algorithms", "dqn,double", "--presets", "default", "--seeds", str(SMALL_SUITE_SEEDS)]
+    argv += ["--stop-when-solved", str(STOP_ROWS), "--stop-every-cell"]
     report = sweep.run(parse_args([*argv, "--out", str(tmp_path), "--no-plots"]))
     assert report.remaining == 0
+    for cell in (tmp_path / "cells").glob("*.json"):  # each cell trained at most its map's budget
+        data = json.loads(cell.read_text())
+        budget = data["identity"]["config"]["total_steps"]
+        assert data["steps_run"] <= budget and data["steps_run"] == data["curves"]["env_steps"][-1]
     with open(tmp_path / "runs.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == (8 + len(eight)) * 2 * SMALL_SUITE_SEEDS

@@ -247,6 +247,24 @@ def test_spec_files_toml_and_json_equal_the_flags(tmp_path):
     assert sweep.parse_args(["--spec", str(toml_path), "--grid", "lr=0.01"]).grid["lr"] == [0.01]
 
 
+def test_the_stop_rule_is_part_of_every_cell_and_its_hash(tmp_path):
+    """``--stop-when-solved K [--stop-every-cell]``: one ``SolvedStop`` for every cell, in its
+    identity (results at a stop never mix with whole-budget ones); without it the identity has
+    no stop key, so the cells of a sweep from before the rule keep their hashes."""
+    from jaxplan.training.outcome import SolvedStop
+
+    plain = sweep.plan(sweep.parse_args(FLAGS))
+    assert {c.stop for c in plain} == {None} and all("stop" not in c.identity() for c in plain)
+    stopped = sweep.plan(sweep.parse_args([*FLAGS, "--stop-when-solved", "10", "--stop-every-cell"]))
+    assert {c.stop for c in stopped} == {SolvedStop(10, every_cell=True)}
+    assert stopped[0].identity()["stop"] == {"rows": 10, "every_cell": True}
+    assert not {c.hash for c in plain} & {c.hash for c in stopped}
+    assert sweep.plan(sweep.parse_args([*FLAGS, "--stop-when-solved", "0"]))[0].hash == plain[0].hash  # 0: off
+    spec_file = tmp_path / "stop.toml"
+    spec_file.write_text("stop_when_solved = 10\nstop_every_cell = true\n" + TOML_SPEC)  # before the tables
+    assert [c.hash for c in sweep.plan(sweep.parse_args(["--spec", str(spec_file)]))] == [c.hash for c in stopped]
+
+
 def test_cells_sharing_a_static_key_share_one_program():
     spec = sweep.parse_args(
         ["--algorithms", "dqn,double,dueling,tabular", "--maps", "paper-5x5,seeded-5x5,tutorial-4x4",
@@ -342,6 +360,8 @@ BAD = [
     (["--grid", "lr=1e-3", "--set", "lr=1e-3"], "also a --grid axis"),
     (["--maps", "seeded-8x8,seeded-8x8:walls=0.2"], "are the same run"),
     (["--algorithms", "double_dueling,improved"], "listed twice"),
+    (["--stop-when-solved", "-1"], "--stop-when-solved: -1"),
+    (["--stop-every-cell"], "needs --stop-when-solved K"),
 ]
 
 

@@ -52,7 +52,7 @@ from jaxplan.training.exported import stored_program
 from jaxplan.training.files import atomic_write
 from jaxplan.training.lanes import seed_keys
 from jaxplan.training.loggers import folder_loggers
-from jaxplan.training.outcome import NEVER, diverged_rows, divergence_report
+from jaxplan.training.outcome import NEVER, SolvedStop, diverged_rows, divergence_report
 from jaxplan.training.runtime import setup_jax
 from jaxplan.training.state import Metrics
 from jaxplan.training.xla import compile_events
@@ -77,6 +77,7 @@ class Cell:
     seeds: int
     seed: int
     map_seed: int
+    stop: SolvedStop | None = None  # the sweep's stop rule (``--stop-when-solved``), shared by its cells
     hash: str = ""
 
     @property
@@ -96,7 +97,7 @@ class Cell:
         """Everything that determines the cell's results (hashed into its file name)."""
         from jaxplan import __version__
 
-        return {
+        identity = {
             "schema": SCHEMA,
             "jaxplan": __version__,
             "config": self.config.to_dict(),
@@ -104,6 +105,9 @@ class Cell:
             "seeds": self.seeds,
             "seed": self.seed,
         }
+        if self.stop is not None:  # absent without a stop rule: the hashes of 0.2.0's cells hold
+            identity["stop"] = {"rows": self.stop.rows, "every_cell": self.stop.every_cell}
+        return identity
 
     def static_key(self) -> tuple:
         return self.config.static_key(self.map.shape)
@@ -133,6 +137,7 @@ def plan(spec: SweepSpec) -> list[Cell]:
     keys = list(spec.grid)
     combos = [dict(zip(keys, values, strict=True)) for values in itertools.product(*(spec.grid[k] for k in keys))]
     map_seed = spec.seed if spec.map_seed is None else spec.map_seed
+    stop = SolvedStop(spec.stop_when_solved, spec.stop_every_cell) if spec.stop_when_solved else None
     cells = []
     for algorithm, map_spec, preset_name, combo in itertools.product(algorithms, maps, spec.presets, combos):
         label = " ".join([algorithm, map_spec.label, preset_name, *(f"{k}={_fmt(v)}" for k, v in combo.items())])
@@ -143,7 +148,7 @@ def plan(spec: SweepSpec) -> list[Cell]:
         except (ValueError, TypeError) as e:
             raise SweepError(f"cell {label}: {one_line(e)}") from None
         axes = (algorithm, map_spec, preset_name, tuple(combo.items()))
-        cell = Cell(len(cells), *axes, config, spec.seeds, spec.seed, map_seed)
+        cell = Cell(len(cells), *axes, config, spec.seeds, spec.seed, map_seed, stop)
         cell.hash = identity_hash(cell.identity())
         twin = next((c for c in cells if c.hash == cell.hash), None)
         if twin is not None:
@@ -263,6 +268,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
                 env_params=env_params,
                 chunk_rows=chunk_rows,
                 loggers=loggers,
+                stop=cells[0].stop,
             )
         )
         call_s = time.perf_counter() - t0
@@ -315,6 +321,7 @@ def _run_call(cells: list[Cell], lanes_cells: int, spec: SweepSpec, maps_cache: 
             "rows": rows,
             "divergence": divergence_report(cell.config, cell_metrics),  # None when no seed diverged
             "curves": curves,
+            "steps_run": int(met["env_steps"][0, -1]),  # the budget, or fewer where the stop rule ended the call
             "timing": {
                 "wall_s": wall / len(cells),
                 "compile_s": compile_s,

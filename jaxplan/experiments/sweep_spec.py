@@ -45,6 +45,8 @@ SPEC_KEYS = (
     "max_cells",
     "plots",
     "logdir",
+    "stop_when_solved",
+    "stop_every_cell",
 )
 _AXIS_KEYS = {"algorithm": "--algorithms", "map": "--maps"}
 _SUITE_RE = re.compile(r"^suite(?:-(\d+)x(\d+))?$")
@@ -76,6 +78,8 @@ class SweepSpec:
     memory_mb: float = DEFAULT_MEMORY_MB
     chunks: int = 1
     max_cells: int | None = None
+    stop_when_solved: int = 0  # K > 0: a call ends once every seed in it is solved (``SolvedStop(K)``)
+    stop_every_cell: bool = False  # and optimal from every free cell at that row
     plots: bool = True
     logdir: str | None = None
     dry_run: bool = False
@@ -203,6 +207,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--memory-mb", type=float, dest="memory_mb", help="replay-buffer budget per call, MiB")
     p.add_argument("--chunks", type=int, help="pieces per call, for progress within long calls (default 1)")
     p.add_argument("--max-cells", type=int, dest="max_cells", help="train at most this many cells, then stop")
+    p.add_argument(
+        "--stop-when-solved",
+        type=int,
+        dest="stop_when_solved",
+        metavar="K",
+        help="end a call once every seed in it has walked the BFS-optimal path from the start for K rows running",
+    )
+    p.add_argument(
+        "--stop-every-cell",
+        action="store_true",
+        dest="stop_every_cell",
+        default=None,
+        help="with --stop-when-solved: also optimal from every free cell at that row",
+    )
     p.add_argument("--no-plots", action="store_false", dest="plots", default=None, help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_false", dest="progress", default=True, help="no progress output")
     p.add_argument("--dry-run", action="store_true", dest="dry_run", help="print the plan and exit")
@@ -230,7 +248,7 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
         value = pick(name)
         if value is not None:
             setattr(spec, name, _int_setting("--" + name.replace("_", "-"), value, minimum))
-    for name, minimum in (("max_lanes", 1), ("chunks", 1), ("max_cells", 0)):
+    for name, minimum in (("max_lanes", 1), ("chunks", 1), ("max_cells", 0), ("stop_when_solved", 0)):
         value = pick(name)
         if value is not None:
             setattr(spec, name, _int_setting("--" + name.replace("_", "-"), value, minimum))
@@ -245,6 +263,15 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
             if not isinstance(value, str) or not value:
                 raise SweepError(f"--{name}: {value!r}; rule: a folder path")
             setattr(spec, name, value)
+    every_cell = pick("stop_every_cell")
+    if every_cell is not None:
+        if not isinstance(every_cell, bool):
+            raise SweepError(f"stop_every_cell: {every_cell!r}; rule: true or false")
+        if every_cell and not spec.stop_when_solved:
+            raise SweepError(
+                "--stop-every-cell: needs --stop-when-solved K; fix: e.g. --stop-when-solved 10 --stop-every-cell"
+            )
+        spec.stop_every_cell = every_cell
     plots = pick("plots")
     if plots is not None:
         if not isinstance(plots, bool):
