@@ -16,15 +16,23 @@ SCRIPT = REPO / "experiments" / "bench.py"
 
 @pytest.mark.slow
 def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_path):
-    only = ["baseline/", "env-only/1$", "paper-5x5/paper/1$", "gemm/", "paper-5x5/paper-h64"]
+    # The 64-wide row at one device for the GEMM fraction; the entry points' device count on the
+    # paper network (a second 64-wide program would cost ~9 s of XLA for the same check).
+    only = [
+        "baseline/",
+        "env-only/1$",
+        "paper-5x5/paper/1$",
+        "gemm/",
+        "paper-5x5/paper-h64/64$",
+        "paper-5x5/paper/256/auto$",
+    ]
     cmd = [sys.executable, str(SCRIPT), "--steps", "1200", "--repeats", "1", "--out", str(tmp_path), "--only", *only]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((tmp_path / "bench.json").read_text())
     rows = {r["name"]: r for r in report["workloads"]}
     names = {"baseline/python-loop/1", "baseline/numpy-loop/1", "env-only/1", "paper-5x5/paper/1", "gemm/fp32/1"}
-    h64 = {"paper-5x5/paper-h64/64", "paper-5x5/paper-h64/64/auto"}
-    assert set(rows) == names | h64  # what --only chose (test_only_takes_prefixes_or_whole_names)
+    assert set(rows) == names | {"paper-5x5/paper-h64/64", "paper-5x5/paper/256/auto"}  # what --only chose
     loop_rate, numpy_rate = (rows[f"baseline/{k}-loop/1"]["steps_per_s"] for k in ("python", "numpy"))
     for r in rows.values():
         assert r["peak_rss_mb"] > 0
@@ -43,7 +51,7 @@ def test_bench_runs_the_loop_baseline_the_ceiling_and_a_trainer_workload(tmp_pat
         h64["useful_flops"] * h64["steps_per_s"] / 1e9 / rows["gemm/fp32/1"]["jax_gflops"]
     )
     assert rows["baseline/numpy-loop/1"]["updates"] == (1200 - 200) // 5
-    assert rows["paper-5x5/paper-h64/64/auto"]["devices_used"] == default_device_count()  # the entry points'
+    assert rows["paper-5x5/paper/256/auto"]["devices_used"] == default_device_count()  # the entry points'
     assert list(tmp_path.iterdir()) == [tmp_path / "bench.json"]  # no temporary left behind
 
 
