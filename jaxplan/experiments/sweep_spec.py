@@ -173,6 +173,12 @@ def load_spec_file(path: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
+def _bool_setting(name: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise SweepError(f"{name}: {value!r}; rule: true or false")
+    return value
+
+
 def _int_setting(name: str, value, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise SweepError(f"{name}: {value!r}; rule: an integer >= {minimum}")
@@ -265,18 +271,14 @@ def parse_args(argv: list[str] | None = None) -> SweepSpec:
             setattr(spec, name, value)
     every_cell = pick("stop_every_cell")
     if every_cell is not None:
-        if not isinstance(every_cell, bool):
-            raise SweepError(f"stop_every_cell: {every_cell!r}; rule: true or false")
-        if every_cell and not spec.stop_when_solved:
+        if _bool_setting("stop_every_cell", every_cell) and not spec.stop_when_solved:
             raise SweepError(
                 "--stop-every-cell: needs --stop-when-solved K; fix: e.g. --stop-when-solved 10 --stop-every-cell"
             )
         spec.stop_every_cell = every_cell
     plots = pick("plots")
     if plots is not None:
-        if not isinstance(plots, bool):
-            raise SweepError(f"plots: {plots!r}; rule: true or false")
-        spec.plots = plots
+        spec.plots = _bool_setting("plots", plots)
     spec.progress, spec.dry_run, spec.report_only = args.progress, args.dry_run, args.report_only
     spec.workers, spec.cache, spec.cache_dir = args.workers, not args.no_cache, args.cache_dir
 

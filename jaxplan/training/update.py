@@ -43,7 +43,7 @@ def noise_rngs(config: Config, key: chex.PRNGKey, stream: int, count: chex.Array
     The RNG-stream form, a draw per layer and per call; the trainer draws with ``noisy_params``."""
     if not config.noisy:
         return {}
-    return {"rngs": {NOISE_RNG: jax.random.fold_in(jax.random.fold_in(key, stream), count)}}
+    return {"rngs": {NOISE_RNG: _draw_key(key, stream, count)}}
 
 
 def noisy_params(config: Config, params, key: chex.PRNGKey, stream: int, count: chex.Array):
@@ -53,7 +53,12 @@ def noisy_params(config: Config, params, key: chex.PRNGKey, stream: int, count: 
     without noisy layers."""
     if not config.noisy:
         return params
-    return noisy_sample(params, jax.random.fold_in(jax.random.fold_in(key, stream), count))
+    return noisy_sample(params, _draw_key(key, stream, count))
+
+
+def _draw_key(key: chex.PRNGKey, stream: int, count: chex.Array) -> chex.PRNGKey:
+    """The key of the noisy layers' draw ``count`` of ``stream``, the same in both forms."""
+    return jax.random.fold_in(jax.random.fold_in(key, stream), count)
 
 
 def td_errors(
