@@ -7,7 +7,7 @@ import optax
 import pytest
 import rlax
 
-from jaxplan.agents.losses import double_q_learning_td, q_learning_td, td_error, td_loss
+from jaxplan.agents.losses import action_value, double_q_learning_td, q_learning_td, td_error, td_loss
 
 # A small fixed batch, worked out by hand below.
 #   q_tm1          a   r     discount   q_t (target net)   q_t selector (online net)
@@ -135,6 +135,21 @@ def test_td_error_gradient_flows_only_through_q_tm1():
     taken[np.arange(8), b["a_tm1"]] = True
     assert np.all(np.asarray(g_tm1)[~taken] == 0.0)
     assert np.all(np.asarray(g_tm1)[taken] != 0.0)
+
+
+def test_action_value_is_indexing_in_value_and_gradient():
+    """Q_TM1 at A_TM1 (by hand: 2, 0, 2), infinities in the other actions included; the gradient
+    of a weighted sum is each weight at its row's action, 0 elsewhere (what indexing's is)."""
+    np.testing.assert_array_equal(action_value(jnp.asarray(Q_TM1), jnp.asarray(A_TM1)), [2.0, 0.0, 2.0])
+    q_inf = Q_TM1.copy()
+    q_inf[0, 0], q_inf[2, 3] = np.inf, -np.inf
+    np.testing.assert_array_equal(action_value(jnp.asarray(q_inf), jnp.asarray(A_TM1)), [2.0, 0.0, 2.0])
+    b = _random_batch(5, batch=8)
+    w = jnp.arange(1.0, 9.0)
+    got = jax.grad(lambda q: jnp.sum(w * action_value(q, b["a_tm1"])))(b["q_tm1"])
+    want = jax.grad(lambda q: jnp.sum(w * q[jnp.arange(8), b["a_tm1"]]))(b["q_tm1"])
+    np.testing.assert_array_equal(got, want)
+    assert np.asarray(got)[np.arange(8), b["a_tm1"]].tolist() == list(range(1, 9))
 
 
 def test_td_loss_mse_is_mean_squared_td():

@@ -10,6 +10,13 @@ import jax.numpy as jnp
 import optax
 
 
+def action_value(q: chex.Array, a: chex.Array) -> chex.Array:
+    """``q[..., a]``: Q (..., A) at the actions ``a`` (...) int, as a select over the actions and
+    a sum (PQN's minibatch loss). The same values as indexing; its gradient is a select too, where
+    an index's is a scatter-add, a loop on XLA:CPU (docs/results/2026-12-22-components.md)."""
+    return jnp.sum(jnp.where(jnp.arange(q.shape[-1]) == a[..., None], q, 0.0), axis=-1)
+
+
 def q_learning_td(q_tm1: chex.Array, a_tm1: chex.Array, r_t: chex.Array, discount_t: chex.Array, q_t: chex.Array):
     """DQN TD error ``r + discount * max_a q_t[a] - q_tm1[a_tm1]`` (Mnih et al., 2015)."""
     chex.assert_rank([q_tm1, a_tm1, r_t, discount_t, q_t], [1, 0, 0, 0, 1])

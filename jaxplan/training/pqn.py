@@ -29,7 +29,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from jaxplan.agents.losses import lambda_returns, td_loss
+from jaxplan.agents.losses import action_value, lambda_returns, td_loss
 from jaxplan.agents.noise import permutation, unit_uniform
 from jaxplan.agents.policy import epsilon_greedy_uniform, linear_epsilon
 from jaxplan.agents.replay import Transition
@@ -118,7 +118,7 @@ def learn(
     def one(state: TrainState, slots: chex.Array):
         def loss(params):
             q = apply_flat(config, params, obs[slots], ONLINE_NOISE, state)
-            q_a = jnp.take_along_axis(q, action[slots][:, None], axis=-1)[:, 0]
+            q_a = action_value(q, action[slots])
             return td_loss(g[slots] - q_a, config.loss)
 
         value, grads = jax.value_and_grad(loss)(state.params)
