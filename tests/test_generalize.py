@@ -177,6 +177,27 @@ def test_test_set_files_round_trip(tmp_path):
     np.testing.assert_array_equal(bfs, ts.bfs)
 
 
+def test_maps_drawn_in_chunks_are_those_of_one_call(monkeypatch):
+    """``draw_in_chunks``: 70 maps in chunks of 32 (the last padded) are the maps of one call on
+    all 70 keys, and every call gets a whole chunk (one compiled program for every count)."""
+    from jaxplan.env.generator import random_params
+
+    monkeypatch.setattr(H, "MAP_CHUNK", 32)
+    one = jax.jit(jax.vmap(lambda k: random_params(k, (4, 6), 0.25, 0.05, split="test")))
+    sizes = []
+
+    def generate(keys):
+        sizes.append(keys.shape[0])
+        return one(keys)
+
+    keys = jax.random.split(jax.random.key(7), 70)
+    got, want = H.draw_in_chunks(generate, keys), one(keys)
+    assert sizes == [32, 32, 32]
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
 # --------------------------------------------------------------------------- scoring
 
 

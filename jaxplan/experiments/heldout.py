@@ -31,6 +31,7 @@ from jaxplan.training.sources import map_source
 
 TEST_SEED = 60_601  # key of the held-out maps (the trainer's validation maps use EVAL_MAPS_SEED)
 LEAK_CHECK_MAPS = 20_000
+MAP_CHUNK = 100  # maps drawn per compiled call (``draw_in_chunks``)
 # At most this many cells of training maps per leak check (20,000 maps up to 24x24, then fewer:
 # 11,250 of 32x32, 2,812 of 64x64, where drawing 20,000 took ~2.5 minutes); every map drawn is
 # checked, and the reserved (start, goal) pairs keep the splits apart by construction.
@@ -57,7 +58,7 @@ def make_test_set(shape, n: int, walls: float, hazards: float, seed: int = TEST_
         return jax.jit(generate)
 
     keys = jax.random.split(jax.random.key(seed), n)
-    maps = stored_program(("test_maps", shape), build)(keys, walls, hazards)
+    maps = draw_in_chunks(stored_program(("test_maps", shape), build), keys, walls, hazards)
     return MapSet.from_params(maps, seed=seed, walls=walls, hazards=hazards, split="test")
 
 
@@ -70,7 +71,23 @@ def draw_training_maps(config, dist, n: int, seed: int = 1):
     def build():
         return jax.jit(jax.vmap(env.sample_layout, in_axes=(0, None)))
 
-    return stored_program(("train_maps", config.map_shape, config.map_min_shape), build)(keys, dist)
+    return draw_in_chunks(stored_program(("train_maps", config.map_shape, config.map_min_shape), build), keys, dist)
+
+
+def draw_in_chunks(generate, keys, *args):
+    """``generate(keys, *args)``, a map generator vmapped over ``keys`` (n,), called on
+    ``MAP_CHUNK`` keys at a time (the last chunk padded with its last key, whose maps are
+    dropped): the same maps, each drawn from its own key, and one compiled program per map shape
+    and distribution whatever the count. Batched ``EnvParams`` (n, ...)."""
+    n = int(keys.shape[0])
+    data = np.asarray(jax.random.key_data(keys))
+    padded = -(-n // MAP_CHUNK) * MAP_CHUNK
+    data = np.concatenate([data, np.repeat(data[-1:], padded - n, axis=0)])
+    parts = [
+        jax.device_get(generate(jax.random.wrap_key_data(data[i : i + MAP_CHUNK]), *args))
+        for i in range(0, padded, MAP_CHUNK)
+    ]
+    return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)[:n]), *parts)
 
 
 def validation_maps(config, dist):
