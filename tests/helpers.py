@@ -5,6 +5,7 @@ Fixtures built from these live in ``conftest.py``; constants are here because pa
 tests and module-level programs need them at import time.
 """
 
+import functools
 import hashlib
 import math
 import os
@@ -48,6 +49,14 @@ def flat_draw(draw, key, shape, *args):
     reshaped: the same values, without the steep compile of a threefry over a rank-3 or rank-4
     shape (``jaxplan.env.prng``)."""
     return draw(key, *args, (math.prod(shape),)).reshape(shape)
+
+
+@functools.cache
+def jitted(module):
+    """``(jax.jit(module.init), jax.jit(module.apply))``, one pair per module (flax modules are
+    hashable): a test calling a network compiles one program per input shape, not each of its
+    ops one by one (dozens of small compiles per call), and shares it with the other tests."""
+    return jax.jit(module.init), jax.jit(module.apply)
 
 
 def subprocess_env(**extra: str) -> dict:

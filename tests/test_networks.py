@@ -1,5 +1,7 @@
 """Q-networks: shapes, the dueling identity, the Q table and the tutorial initializer."""
 
+import functools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -202,24 +204,26 @@ def _grid_obs(key, n, shape=(5, 5)):
 def test_vin_matches_a_loop_reference_and_batches():
     net = ValueIterationNetwork(hidden=(8,), iterations=3)
     obs = _grid_obs(KEY, 4)
-    params = net.init(jax.random.key(5), obs[0])
-    q = net.apply(params, obs)
+    params = jax.jit(net.init)(jax.random.key(5), obs[0])  # jitted: one program, not an op-by-op compile each
+    apply = jax.jit(net.apply)
+    q = apply(params, obs)
     assert q.shape == (4, 4)
     for i in range(4):
         np.testing.assert_allclose(q[i], _np_vin(params, obs[i], 3), rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(net.apply(params, obs[1]), q[1], rtol=1e-5, atol=1e-6)
-    assert net.apply(params, obs.reshape(2, 2, 5, 5, 4)).shape == (2, 2, 4)
+    np.testing.assert_allclose(apply(params, obs[1]), q[1], rtol=1e-5, atol=1e-6)
+    assert jax.eval_shape(net.apply, params, obs.reshape(2, 2, 5, 5, 4)).shape == (2, 2, 4)
 
 
 def test_vin_weights_are_shared_across_iterations_and_maps():
     # The same parameters serve every iteration count and every map size.
     net = ValueIterationNetwork(hidden=(8,), dueling=True)
     small, large = _grid_obs(KEY, 3, (5, 5)), _grid_obs(KEY, 3, (8, 8))
-    params = net.init(jax.random.key(5), small[0])
+    params = jax.jit(net.init)(jax.random.key(5), small[0])
     sizes = jax.tree.map(jnp.shape, params)
-    assert sizes == jax.tree.map(jnp.shape, net.init(jax.random.key(5), large[0]))
-    assert make_network("vin", (8,), True, "default", obs_rank=3).apply(params, large).shape == (3, 4)
-    q, inter = _with_intermediates(net, params, large)
+    assert sizes == jax.tree.map(jnp.shape, jax.eval_shape(net.init, jax.random.key(5), large[0]))
+    made = make_network("vin", (8,), True, "default", obs_rank=3)
+    assert jax.eval_shape(made.apply, params, large).shape == (3, 4)
+    q, inter = jax.jit(functools.partial(_with_intermediates, net))(params, large)
     (advantage,) = inter["advantage"]["__call__"]
     np.testing.assert_allclose(
         q - q.mean(-1, keepdims=True), advantage - advantage.mean(-1, keepdims=True), rtol=1e-5, atol=1e-6
@@ -230,10 +234,11 @@ def test_vin_weights_are_shared_across_iterations_and_maps():
 def test_vin_dueling_value_stream_has_layers_of_its_own():
     obs = _grid_obs(KEY, 3, (6, 6))
     net = ValueIterationNetwork(hidden=(8,), dueling=True)
-    params = net.init(jax.random.key(3), obs[0])
+    params = jax.jit(net.init)(jax.random.key(3), obs[0])
     p = params["params"]
     assert jax.tree.map(jnp.shape, p["value_hidden_0"]) == jax.tree.map(jnp.shape, p["Dense_0"])
-    q, inter = _with_intermediates(net, params, obs)
+    with_intermediates = jax.jit(functools.partial(_with_intermediates, net))
+    q, inter = with_intermediates(params, obs)
     (hidden_value,) = inter["value_hidden_0"]["__call__"]
     (value,) = inter["value"]["__call__"]
     by_hand = jax.nn.relu(hidden_value) @ p["value"]["kernel"] + p["value"]["bias"]
@@ -242,24 +247,29 @@ def test_vin_dueling_value_stream_has_layers_of_its_own():
     # The streams are separate: the value does not read the advantage's trunk, and the value's
     # own layers move every action's Q by the same amount (the greedy action is the advantage's).
     no_trunk = {"params": {**p, "Dense_0": jax.tree.map(jnp.zeros_like, p["Dense_0"])}}
-    np.testing.assert_allclose(_with_intermediates(net, no_trunk, obs)[1]["value"]["__call__"][0], value, atol=1e-6)
+    np.testing.assert_allclose(with_intermediates(no_trunk, obs)[1]["value"]["__call__"][0], value, atol=1e-6)
     moved = {"params": {**p, "value_hidden_0": jax.tree.map(lambda x: x + 0.5, p["value_hidden_0"])}}
-    q_moved = net.apply(moved, obs)
+    q_moved = jax.jit(net.apply)(moved, obs)
     assert float(jnp.abs(q_moved - q).max()) > 1e-3
     np.testing.assert_allclose(q_moved - q_moved.mean(-1, keepdims=True), q - q.mean(-1, keepdims=True), atol=1e-5)
     # One shared trunk on request, and always for the MLP (the paper's and default presets).
-    shared = ValueIterationNetwork(hidden=(8,), dueling=True, separate_value=False).init(jax.random.key(3), obs[0])
-    mlp = make_network("mlp", (8,), True, "default").init(jax.random.key(3), jnp.zeros((2,)))
+    shared = jax.eval_shape(
+        ValueIterationNetwork(hidden=(8,), dueling=True, separate_value=False).init, jax.random.key(3), obs[0]
+    )
+    mlp = jax.eval_shape(make_network("mlp", (8,), True, "default").init, jax.random.key(3), jnp.zeros((2,)))
     assert "value_hidden_0" not in shared["params"] and "value_hidden_0" not in mlp["params"]
-    assert "value_hidden_0" not in ValueIterationNetwork(hidden=(8,)).init(jax.random.key(3), obs[0])["params"]
+    plain = jax.eval_shape(ValueIterationNetwork(hidden=(8,)).init, jax.random.key(3), obs[0])
+    assert "value_hidden_0" not in plain["params"]
 
 
 def test_vin_steps_are_a_contraction():
     # However the parameters are drawn, more value-iteration steps converge instead of growing.
     obs = _grid_obs(KEY, 4, (8, 8))
+    init = jax.jit(ValueIterationNetwork(hidden=(8,), iterations=20).init)
+    applies = {k: jax.jit(ValueIterationNetwork(hidden=(8,), iterations=k).apply) for k in (50, 100, 200)}
     for seed in range(4):
-        params = ValueIterationNetwork(hidden=(8,), iterations=20).init(jax.random.key(seed), obs[0])
-        q = {k: ValueIterationNetwork(hidden=(8,), iterations=k).apply(params, obs) for k in (50, 100, 200)}
+        params = init(jax.random.key(seed), obs[0])
+        q = {k: apply(params, obs) for k, apply in applies.items()}
         assert bool(jnp.all(jnp.isfinite(q[200])))
         assert float(jnp.abs(q[200] - q[100]).max()) <= 0.5 * float(jnp.abs(q[100] - q[50]).max()) + 1e-5
 

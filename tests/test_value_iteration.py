@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import flat_draw
+from helpers import flat_draw, jitted
 
 from jaxplan.agents import networks
 from jaxplan.agents.networks import ValueIterationNetwork, make_network, reference_value_iteration
@@ -95,13 +95,14 @@ def _grid_obs(key, n, shape):
 def test_one_plan_read_out_at_every_cell_equals_one_call_per_cell(dueling):
     h, w = 5, 6
     net = ValueIterationNetwork(hidden=(8,), dueling=dueling)
+    init, apply = jitted(net)
     maps = _grid_obs(KEY, 2, (h, w))
-    params = net.init(jax.random.key(5), maps[0])
-    every = net.clone(every_cell=True).apply(params, maps)  # (2, H, W, 4)
+    params = init(jax.random.key(5), maps[0])
+    every = jitted(net.clone(every_cell=True))[1](params, maps)  # (2, H, W, 4)
     assert every.shape == (2, h, w, 4)
     agent = jnp.eye(h * w).reshape(h * w, h, w, 1)
     for m in range(2):
-        per_cell = net.apply(params, jnp.concatenate([jnp.broadcast_to(maps[m, ..., :3], (h * w, h, w, 3)), agent], -1))
+        per_cell = apply(params, jnp.concatenate([jnp.broadcast_to(maps[m, ..., :3], (h * w, h, w, 3)), agent], -1))
         np.testing.assert_allclose(every[m], per_cell.reshape(h, w, 4), rtol=1e-5, atol=1e-6)
 
 

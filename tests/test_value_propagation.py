@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import flat_draw
+from helpers import flat_draw, jitted
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -103,9 +103,10 @@ def test_network_reads_the_propagated_value_at_the_agents_neighbourhood(plan_rea
     # the goal map and of the propagation map, at the agent's cell (72 features); with the plan
     # readout Q also gains plan_scale * v of the cell each action leads to (by hand below).
     net = ValuePropagationNetwork(hidden=(8,), iterations=6, cell_prior=0.0, goal_prior=0.0, plan_readout=plan_readout)
+    init, apply = jitted(net)
     obs = _grid_obs(KEY, 3, (5, 6))
-    params = net.init(jax.random.key(1), obs[0])
-    q = net.apply(params, obs)
+    params = init(jax.random.key(1), obs[0])
+    q = apply(params, obs)
     p = params["params"]
     layout, goal, prop = _plan_maps(params, obs)
     v = max_propagation(goal[..., 0], prop[..., 0], 6)[..., None]
@@ -172,10 +173,10 @@ def test_the_plan_term_ranks_moves_by_the_plan_far_from_the_goal(seed):
     obs[:, 1, n - 1, 2] = 1.0  # the goal at the corridor's right end
     obs[:, 0, :, 0], obs[:, 2, :, 1] = rng.random((2, n)) < 0.5
     obs[np.arange(n - 1), 1, np.arange(n - 1), 3] = 1.0  # the agent at each other corridor cell
-    net = ValuePropagationNetwork(hidden=(8,))
-    params = net.init(jax.random.key(seed), jnp.asarray(obs[0]))
+    init, apply = jitted(ValuePropagationNetwork(hidden=(8,)))
+    params = init(jax.random.key(seed), jnp.asarray(obs[0]))
     params["params"]["q"] = jax.tree.map(jnp.zeros_like, params["params"]["q"])
-    q = np.asarray(net.apply(params, jnp.asarray(obs)))
+    q = np.asarray(apply(params, jnp.asarray(obs)))
     assert (q.argmax(-1) == C.RIGHT).all()
     assert np.all(np.diff(q[:, C.RIGHT]) > 0)  # the value grows toward the goal at every distance
 
@@ -215,13 +216,14 @@ def test_cell_prior_starts_the_plan_near_bfs():
 def test_one_plan_read_out_at_every_cell_equals_one_call_per_cell(dueling):
     h, w = 5, 6
     net = ValuePropagationNetwork(hidden=(8,), dueling=dueling)
+    init, apply = jitted(net)
     maps = _grid_obs(KEY, 2, (h, w))
-    params = net.init(jax.random.key(5), maps[0])
-    every = net.clone(every_cell=True).apply(params, maps)
+    params = init(jax.random.key(5), maps[0])
+    every = jitted(net.clone(every_cell=True))[1](params, maps)
     assert every.shape == (2, h, w, 4)
     agent = jnp.eye(h * w).reshape(h * w, h, w, 1)
     for m in range(2):
-        per_cell = net.apply(params, jnp.concatenate([jnp.broadcast_to(maps[m, ..., :3], (h * w, h, w, 3)), agent], -1))
+        per_cell = apply(params, jnp.concatenate([jnp.broadcast_to(maps[m, ..., :3], (h * w, h, w, 3)), agent], -1))
         np.testing.assert_allclose(every[m], per_cell.reshape(h, w, 4), rtol=1e-5, atol=1e-6)
 
 
