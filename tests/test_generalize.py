@@ -193,6 +193,8 @@ def test_maps_drawn_in_chunks_are_those_of_one_call(monkeypatch):
     keys = jax.random.split(jax.random.key(7), 70)
     got, want = H.draw_in_chunks(generate, keys), one(keys)
     assert sizes == [32, 32, 32]
+    with pytest.raises(ValueError, match="at least one map"):
+        H.draw_in_chunks(generate, keys[:0])
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
         assert g.shape == w.shape and g.dtype == w.dtype
         np.testing.assert_array_equal(g, w)

@@ -80,6 +80,8 @@ def draw_in_chunks(generate, keys, *args):
     dropped): the same maps, each drawn from its own key, and one compiled program per map shape
     and distribution whatever the count. Batched ``EnvParams`` (n, ...)."""
     n = int(keys.shape[0])
+    if n < 1:
+        raise ValueError(f"maps: {n} keys; rule: draw at least one map")
     data = np.asarray(jax.random.key_data(keys))
     padded = -(-n // MAP_CHUNK) * MAP_CHUNK
     data = np.concatenate([data, np.repeat(data[-1:], padded - n, axis=0)])
