@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import flat_draw
+from helpers import flat_draw, jitted
 
 from jaxplan.agents.heads import (
     _dueling_combine,
@@ -204,8 +204,8 @@ def _grid_obs(key, n, shape=(5, 5)):
 def test_vin_matches_a_loop_reference_and_batches():
     net = ValueIterationNetwork(hidden=(8,), iterations=3)
     obs = _grid_obs(KEY, 4)
-    params = jax.jit(net.init)(jax.random.key(5), obs[0])  # jitted: one program, not an op-by-op compile each
-    apply = jax.jit(net.apply)
+    init, apply = jitted(net)
+    params = init(jax.random.key(5), obs[0])
     q = apply(params, obs)
     assert q.shape == (4, 4)
     for i in range(4):
@@ -218,7 +218,7 @@ def test_vin_weights_are_shared_across_iterations_and_maps():
     # The same parameters serve every iteration count and every map size.
     net = ValueIterationNetwork(hidden=(8,), dueling=True)
     small, large = _grid_obs(KEY, 3, (5, 5)), _grid_obs(KEY, 3, (8, 8))
-    params = jax.jit(net.init)(jax.random.key(5), small[0])
+    params = jitted(net)[0](jax.random.key(5), small[0])
     sizes = jax.tree.map(jnp.shape, params)
     assert sizes == jax.tree.map(jnp.shape, jax.eval_shape(net.init, jax.random.key(5), large[0]))
     made = make_network("vin", (8,), True, "default", obs_rank=3)
@@ -234,7 +234,8 @@ def test_vin_weights_are_shared_across_iterations_and_maps():
 def test_vin_dueling_value_stream_has_layers_of_its_own():
     obs = _grid_obs(KEY, 3, (6, 6))
     net = ValueIterationNetwork(hidden=(8,), dueling=True)
-    params = jax.jit(net.init)(jax.random.key(3), obs[0])
+    init, apply = jitted(net)
+    params = init(jax.random.key(3), obs[0])
     p = params["params"]
     assert jax.tree.map(jnp.shape, p["value_hidden_0"]) == jax.tree.map(jnp.shape, p["Dense_0"])
     with_intermediates = jax.jit(functools.partial(_with_intermediates, net))
@@ -249,7 +250,7 @@ def test_vin_dueling_value_stream_has_layers_of_its_own():
     no_trunk = {"params": {**p, "Dense_0": jax.tree.map(jnp.zeros_like, p["Dense_0"])}}
     np.testing.assert_allclose(with_intermediates(no_trunk, obs)[1]["value"]["__call__"][0], value, atol=1e-6)
     moved = {"params": {**p, "value_hidden_0": jax.tree.map(lambda x: x + 0.5, p["value_hidden_0"])}}
-    q_moved = jax.jit(net.apply)(moved, obs)
+    q_moved = apply(moved, obs)
     assert float(jnp.abs(q_moved - q).max()) > 1e-3
     np.testing.assert_allclose(q_moved - q_moved.mean(-1, keepdims=True), q - q.mean(-1, keepdims=True), atol=1e-5)
     # One shared trunk on request, and always for the MLP (the paper's and default presets).
@@ -265,8 +266,8 @@ def test_vin_dueling_value_stream_has_layers_of_its_own():
 def test_vin_steps_are_a_contraction():
     # However the parameters are drawn, more value-iteration steps converge instead of growing.
     obs = _grid_obs(KEY, 4, (8, 8))
-    init = jax.jit(ValueIterationNetwork(hidden=(8,), iterations=20).init)
-    applies = {k: jax.jit(ValueIterationNetwork(hidden=(8,), iterations=k).apply) for k in (50, 100, 200)}
+    init = jitted(ValueIterationNetwork(hidden=(8,), iterations=20))[0]
+    applies = {k: jitted(ValueIterationNetwork(hidden=(8,), iterations=k))[1] for k in (50, 100, 200)}
     for seed in range(4):
         params = init(jax.random.key(seed), obs[0])
         q = {k: apply(params, obs) for k, apply in applies.items()}

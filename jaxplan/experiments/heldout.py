@@ -82,11 +82,11 @@ def draw_in_chunks(generate, keys, *args):
     n = int(keys.shape[0])
     if n < 1:
         raise ValueError(f"maps: {n} keys; rule: draw at least one map")
-    data = np.asarray(jax.random.key_data(keys))
+    impl, data = jax.random.key_impl(keys), np.asarray(jax.random.key_data(keys))
     padded = -(-n // MAP_CHUNK) * MAP_CHUNK
     data = np.concatenate([data, np.repeat(data[-1:], padded - n, axis=0)])
     parts = [
-        jax.device_get(generate(jax.random.wrap_key_data(data[i : i + MAP_CHUNK]), *args))
+        jax.device_get(generate(jax.random.wrap_key_data(data[i : i + MAP_CHUNK], impl=impl), *args))
         for i in range(0, padded, MAP_CHUNK)
     ]
     return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)[:n]), *parts)
